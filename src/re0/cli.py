@@ -1,0 +1,314 @@
+"""The ``re0`` command line: thin wrappers that parse, call the library and print.
+
+Errors meant for users (:class:`re0.scene.types.SceneError`) are printed as one line
+and exit with status 2; anything else is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from re0 import __version__
+from re0.configdoc import doc
+from re0.lift.align import AlignConfig
+from re0.lift.filter import FilterConfig
+from re0.lift.merge import MergeConfig
+from re0.lift.projection import ProjectionConfig
+from re0.scene.scannet import ReadConfig, parse_size
+from re0.scene.types import SceneError
+
+
+def _warn_one_line(message: Any, category: Any, filename: Any, lineno: Any, *a: Any, **k: Any) -> None:
+    print(f"re0: warning: {message}", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- segment
+
+
+def add_segment_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``segment`` and ``demo`` (and later ``batch``)."""
+    g = p.add_argument_group("frames")
+    g.add_argument("--frame-step", type=int, default=ReadConfig.frame_step,
+                   help=doc(ReadConfig, "frame_step"))
+    g.add_argument("--size", type=parse_size, default=ReadConfig().size, metavar="HxW",
+                   help=doc(ReadConfig, "size", "240x320"))
+    g.add_argument("--depth-scale", type=float, default=ReadConfig.depth_scale,
+                   help=doc(ReadConfig, "depth_scale"))
+    g.add_argument("--ply", default=None, help=doc(ReadConfig, "ply"))
+    g = p.add_argument_group("3D stages")
+    g.add_argument("--method", default="re0", choices=["re0", "paper"],
+                   help="re0: improved defaults (view-consensus merge); paper: the paper's "
+                        "text (merge on any single frame) (default: re0)")
+    g.add_argument("--depth-tol", type=float, default=ProjectionConfig.depth_tol,
+                   help=doc(ProjectionConfig, "depth_tol"))
+    g.add_argument("--depth-rel-tol", type=float, default=ProjectionConfig.depth_rel_tol,
+                   help=doc(ProjectionConfig, "depth_rel_tol"))
+    g.add_argument("--k-align", type=float, default=AlignConfig.k_align,
+                   help=doc(AlignConfig, "k_align"))
+    g.add_argument("--k-proj", type=float, default=MergeConfig.k_proj,
+                   help=doc(MergeConfig, "k_proj"))
+    g.add_argument("--k-mask", type=float, default=MergeConfig.k_mask,
+                   help=doc(MergeConfig, "k_mask"))
+    g.add_argument("--merge-ratio", type=float, default=None,
+                   help=doc(MergeConfig, "min_support_ratio") + "; --method paper sets 0")
+    g.add_argument("--no-merge", action="store_true", help="switch the merge module off")
+    g.add_argument("--min-points", type=int, default=FilterConfig.min_points,
+                   help=doc(FilterConfig, "min_points"))
+    g = p.add_argument_group("2D masks")
+    g.add_argument("--masks", default=None, metavar="PROVIDER",
+                   help="sam | classical | oracle | oracle-noisy | precomputed:DIR "
+                        "(default: sam when its model is present, else classical)")
+    g.add_argument("--noise-seed", type=int, default=0, help="seed of oracle-noisy (default: 0)")
+    g.add_argument("--no-cache", action="store_true",
+                   help="recompute masks even when the mask cache has them")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def segment_config(args: argparse.Namespace) -> Any:
+    from re0.pipeline import SegmentConfig
+
+    cfg = SegmentConfig(method=args.method)
+    cfg.read = ReadConfig(frame_step=args.frame_step, size=tuple(args.size),
+                          depth_scale=args.depth_scale, ply=args.ply)
+    cfg.projection = ProjectionConfig(depth_tol=args.depth_tol, depth_rel_tol=args.depth_rel_tol)
+    cfg.align = AlignConfig(k_align=args.k_align)
+    cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
+    cfg.filter = FilterConfig(min_points=args.min_points)
+    cfg.apply_method()
+    if args.merge_ratio is not None:
+        cfg.merge.min_support_ratio = args.merge_ratio
+    return cfg
+
+
+def default_masks() -> str:
+    """``sam`` when its model files are present, else ``classical``."""
+    try:
+        from re0.models import models_present  # type: ignore[attr-defined,unused-ignore]
+
+        if models_present():
+            return "sam"
+    except ImportError:
+        pass
+    return "classical"
+
+
+def run_segment(scene_dir: Path, out: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Read, segment and write one scene; returns the summary."""
+    from re0.masks.providers import make_provider
+    from re0.outputs import prepare_out_dir, write_segmentation
+    from re0.pipeline import segment
+    from re0.scene.scannet import read_scannet
+
+    cfg = segment_config(args)
+    prepare_out_dir(out)
+    t0 = time.perf_counter()
+    scene = read_scannet(scene_dir, cfg.read)
+    open_s = time.perf_counter() - t0
+    spec = args.masks or default_masks()
+    if args.masks is None and not args.quiet:
+        print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
+    provider = make_provider(spec, scene, noise_seed=args.noise_seed)
+    if not args.no_cache and spec not in ("oracle", "oracle-noisy") and not spec.startswith(
+        "precomputed:"
+    ):
+        try:
+            from re0.masks.cache import CachedProvider  # type: ignore[attr-defined,unused-ignore]
+
+            provider = CachedProvider(provider)
+        except ImportError:
+            pass
+    result = segment(scene, provider, cfg, progress=False if args.quiet else None)
+    seconds = {"open": open_s, **result.seconds}
+    t0 = time.perf_counter()
+    summary: dict[str, Any] = {
+        "re0_version": __version__,
+        "scene": scene.name,
+        "scene_dir": str(scene_dir),
+        "masks": spec,
+        "counts": result.counts,
+        "seconds": seconds,
+        "config": cfg.to_dict(),
+        "skipped_frames": {str(k): v for k, v in scene.skipped.items()},
+    }
+    write_segmentation(
+        out,
+        scene.name,
+        scene.points,
+        result.point_instance,
+        result.scores,
+        None,
+        {"frame_ids": np.asarray(result.frame_ids, dtype=np.int32)},
+        summary,
+    )
+    seconds["write"] = time.perf_counter() - t0
+    return summary
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    summary = run_segment(args.scene, args.out, args)
+    c, s = summary["counts"], summary["seconds"]
+    print(
+        f"{summary['scene']}: {c['instances']} instances from {c['frames']} frames, "
+        f"{c['points']} points ({c['points_unassigned']} unassigned); "
+        + ", ".join(f"{k} {v:.2f}s" for k, v in s.items())
+    )
+    print(f"outputs in {args.out}/ (instances.npz, {summary['scene']}.txt + pred_mask/, "
+          f"{summary['scene']}_instances.ply, summary.json)")
+    return 0
+
+
+# --------------------------------------------------------------------------- synth
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from re0.scene.synth import SynthConfig, write_scene
+
+    cfg = SynthConfig(seed=args.seed, frames=args.frames)
+    if args.depth_noise is not None:
+        cfg.depth_noise = args.depth_noise
+    if args.holes is not None:
+        cfg.hole_fraction = args.holes
+    t0 = time.perf_counter()
+    out = write_scene(args.out, cfg)
+    print(f"synthetic scene {out.name} ({cfg.frames} frames) written to {out} "
+          f"in {time.perf_counter() - t0:.1f}s; ground truth in {out / 'gt'}")
+    return 0
+
+
+# --------------------------------------------------------------------------- eval
+
+
+def eval_config(args: argparse.Namespace) -> Any:
+    from re0.evaluate.scannet import EvalConfig
+
+    mode = args.label_mode or ("agnostic" if args.agnostic else "pred")
+    return EvalConfig(label_mode=mode, include_wall_floor=args.include_wall_floor)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from re0.evaluate.scannet import evaluate_dirs, format_table
+
+    result = evaluate_dirs(args.pred, args.gt, eval_config(args))
+    print(format_table(result))
+    if args.json:
+        from re0.outputs import _write_bytes
+
+        tmp = args.json.with_name(f".{args.json.name}.tmp")
+        _write_bytes(tmp, json.dumps(result, indent=2).encode())
+        tmp.replace(args.json)
+    return 0
+
+
+# --------------------------------------------------------------------------- demo
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from re0.evaluate.scannet import EvalConfig, evaluate_dirs
+    from re0.scene.synth import SynthConfig, write_scene
+
+    root: Path = args.out
+    scene_dir = root / f"synth_{args.seed:03d}"
+    print(f"1/3 synthesising a room (seed {args.seed}) in {scene_dir} ...")
+    write_scene(scene_dir, SynthConfig(seed=args.seed))
+    providers = [args.masks] if args.masks else ["oracle", "oracle-noisy", default_masks()]
+    rows = []
+    for spec in providers:
+        print(f"2/3 segmenting with --masks {spec} ...")
+        out = root / f"out_{spec.replace(':', '_').replace('/', '_')}"
+        args.masks = spec
+        summary = run_segment(scene_dir, out, args)
+        res = evaluate_dirs(out, scene_dir / "gt", EvalConfig(label_mode="agnostic"))
+        secs = sum(summary["seconds"].values())
+        rows.append((spec, summary["counts"]["instances"], res["AP"], res["AP50"], res["AP25"],
+                     secs, out))
+    print("3/3 class-agnostic evaluation (ScanNet protocol) against the exact ground truth:\n")
+    print(f"{'masks':<14} {'instances':>9} {'AP':>6} {'AP50':>6} {'AP25':>6} {'seconds':>8}  outputs")
+    for spec, n, ap, ap50, ap25, secs, out in rows:
+        print(f"{spec:<14} {n:>9d} {ap:>6.3f} {ap50:>6.3f} {ap25:>6.3f} {secs:>8.1f}  {out}")
+    print(f"\nscene: {scene_dir}   ground truth: {scene_dir / 'gt'}")
+    print(f"look at the result: {rows[-1][6]}/{scene_dir.name}_instances.ply (any PLY viewer)")
+    return 0
+
+
+# --------------------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="re0",
+        description="Zero-shot 3D instance segmentation of posed RGB-D scans (RE0).",
+    )
+    p.add_argument("--version", action="version", version=f"re0 {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("synth", help="write a synthetic room with exact ground truth",
+                       description="Write a synthetic scene in ScanNet layout, with gt/<scene>.txt "
+                                   "and per-frame gt_masks/N.png.")
+    s.add_argument("out", type=Path, help="scene folder to write (its name is the scene id)")
+    s.add_argument("--seed", type=int, default=0, help="layout and colour seed (default: 0)")
+    s.add_argument("--frames", type=int, default=60, help="camera frames (default: 60)")
+    s.add_argument("--depth-noise", type=float, default=None,
+                   help="std of depth noise in metres (default: the generator's)")
+    s.add_argument("--holes", type=float, default=None,
+                   help="fraction of depth pixels dropped (default: the generator's)")
+    s.set_defaults(func=cmd_synth)
+
+    s = sub.add_parser("segment", help="segment one scan into 3D instances",
+                       description="Segment a scan in ScanNet layout; writes instances.npz, the "
+                                   "ScanNet submission files, a coloured PLY and summary.json.")
+    s.add_argument("scene", type=Path, help="scan folder (ScanNet layout)")
+    s.add_argument("--out", type=Path, required=True, help="output folder")
+    add_segment_options(s)
+    s.set_defaults(func=cmd_segment)
+
+    s = sub.add_parser("eval", help="evaluate predictions under the ScanNet protocol",
+                       description="ScanNet instance-segmentation evaluation (AP over IoU "
+                                   "0.50:0.95, AP50, AP25), pooled over scenes and per scene.")
+    s.add_argument("--pred", type=Path, required=True,
+                   help="folder with <scene>.txt + pred_mask/, or with one such folder per scene")
+    s.add_argument("--gt", type=Path, required=True, help="folder with ground truth <scene>.txt")
+    s.add_argument("--agnostic", action="store_true",
+                   help="class-agnostic: every instance one class, whatever its label")
+    s.add_argument("--label-mode", choices=["pred", "agnostic", "gt"], default=None,
+                   help="pred: predicted labels; agnostic; gt: each prediction takes the most "
+                        "frequent ground-truth class of its points (the paper's mAP_GT)")
+    s.add_argument("--include-wall-floor", action="store_true",
+                   help="evaluate all 200 classes (default: 198, without wall and floor)")
+    s.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
+    s.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser("demo", help="synthesise a room, segment it, evaluate it",
+                       description="End-to-end demo on a synthetic room: prints a table of AP "
+                                   "per mask provider and where the outputs are.")
+    s.add_argument("--out", type=Path, default=Path("out/demo"),
+                   help="folder for the scene and outputs (default: out/demo)")
+    s.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
+    add_segment_options(s)
+    s.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    warnings.showwarning = _warn_one_line
+    try:
+        return int(args.func(args))
+    except SceneError as err:
+        print(f"re0: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("re0: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""re0.lift stage."""

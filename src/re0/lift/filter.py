@@ -1,0 +1,52 @@
+"""Instance filter and relabelling."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class FilterConfig:
+    """Which instances survive."""
+
+    min_points: int = 50
+    """Drop instances with fewer points (the evaluation ignores those under 100)."""
+
+
+def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
+    """Set labels of instances with fewer than ``min_points`` points to 0. (N,) int32."""
+    counts = np.bincount(labels, minlength=1)
+    small = counts < min_points
+    small[0] = True
+    out = labels.copy()
+    out[small[labels]] = 0
+    return out
+
+
+def relabel(labels: np.ndarray, order_key: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Renumber nonzero labels 1..K.
+
+    Parameters
+    ----------
+    labels : (N,) int
+    order_key : (L,) float, optional
+        A score per original label; new ids follow it in descending order (ties by
+        size, then by original id). Default: by size.
+
+    Returns
+    -------
+    new_labels : (N,) int32
+    old_ids : (K,) int64
+        ``old_ids[k - 1]`` is the original label of new instance k.
+    """
+    ids, inv = np.unique(labels, return_inverse=True)
+    sizes = np.bincount(inv)
+    fg = ids > 0
+    cand = np.flatnonzero(fg)
+    key = order_key[ids[cand]] if order_key is not None else np.zeros(cand.size)
+    order = cand[np.lexsort((ids[cand], -sizes[cand], -key))]
+    newid = np.zeros(len(ids), np.int32)
+    newid[order] = np.arange(1, order.size + 1, dtype=np.int32)
+    return newid[inv].astype(np.int32), ids[order].astype(np.int64)

@@ -1,0 +1,306 @@
+"""Eq. 3-5: the mask-based merge module, by grouping instead of a pairwise loop.
+
+For every frame t and instance i: ``V_t^i`` visible points, ``alpha = V_t^i / N^i``,
+``c_i^j`` points on mask j, ``beta = max_j c_i^j / V_t^i`` and the mask label
+``argmax_j c_i^j``. Instances that are valid on t (``alpha > k_proj``) and clean
+(``beta > k_mask``) are grouped by (t, mask label); two instances are merged when
+they share a group in enough frames. With ``min_support_ratio = 0`` one shared frame
+is enough: exactly the paper's rule. The re0 default asks that the frames showing
+both on one mask outnumber those showing both cleanly on different masks (view
+consensus), so a single frame whose mask joins two neighbours cannot merge them.
+
+Counts are aggregated once per (frame, instance, mask) from the sparse per-frame
+observations; a merge iteration then only re-sums that table under the new roots,
+so iterating until stable costs milliseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+
+
+@dataclass
+class MergeConfig:
+    """Merge rule (Eq. 3-5) and the view-consensus extension."""
+
+    k_proj: float = 0.4
+    """An instance is valid on a frame when more than this share of its points is
+    visible there (Eq. 3, paper: 0.4)."""
+
+    k_mask: float = 0.6
+    """...and clean when more than this share of its visible points lie on one mask
+    (Eq. 4-5, paper: 0.6)."""
+
+    min_support_ratio: float = 0.5
+    """Merge two instances only when, among the frames where both are valid and clean,
+    at least this share show them on the same mask. 0 = any single frame (the paper)."""
+
+    min_support: int = 1
+    """...and at least this many such frames."""
+
+    max_iters: int = 20
+    """Iterations of merge-and-recount; stops earlier when nothing merges."""
+
+    enabled: bool = True
+    """Switch the merge module off (for ablations)."""
+
+
+@dataclass
+class FrameObservation:
+    """One frame's sparse projection with the mask ids under each visible point.
+
+    Attributes
+    ----------
+    frame : int
+        Position of the frame in the scene's frame list.
+    index : (V,) int32
+        Visible points (ascending).
+    mask : (V,) int32
+        Mask id of each visible point in this frame (0 = background).
+    pixel : (V, 2) int16
+        (row, col) of each point at the processing resolution.
+    """
+
+    frame: int
+    index: np.ndarray
+    mask: np.ndarray
+    pixel: np.ndarray
+
+
+@dataclass
+class InstanceFrameTable:
+    """Per (frame, instance) statistics of Eq. 3-4.
+
+    Instances are compact ids ``0..I-1`` (``instance_ids[k]`` is the original label).
+
+    Attributes
+    ----------
+    frame, inst : (R,) int64
+        One row per (frame, instance) with at least one visible point.
+    visible : (R,) int64
+        ``V_t^i``.
+    best_mask : (R,) int64
+        ``argmax_j c_i^j`` (0 if all visible points are on background).
+    best_count : (R,) int64
+        ``max_j c_i^j``.
+    n_points : (I,) int64
+        ``N^i``.
+    """
+
+    frame: np.ndarray
+    inst: np.ndarray
+    visible: np.ndarray
+    best_mask: np.ndarray
+    best_count: np.ndarray
+    n_points: np.ndarray
+    instance_ids: np.ndarray
+
+    @property
+    def alpha(self) -> np.ndarray:
+        return self.visible / np.maximum(self.n_points[self.inst], 1)
+
+    @property
+    def beta(self) -> np.ndarray:
+        return self.best_count / np.maximum(self.visible, 1)
+
+
+def _group_max(
+    key: np.ndarray, value: np.ndarray, count: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per unique ``key``: (key, value with the largest count, that count); ties -> smaller value."""
+    order = np.lexsort((-value, count, key))
+    k = key[order]
+    last = np.r_[k[1:] != k[:-1], True]
+    sel = order[last]
+    return key[sel], value[sel], count[sel]
+
+
+def _sum_by(key: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique keys and the sum of ``weight`` per key."""
+    uniq, inv = np.unique(key, return_inverse=True)
+    return uniq, np.bincount(inv, weights=weight, minlength=len(uniq)).astype(np.int64)
+
+
+@dataclass
+class _Triples:
+    """(frame, instance, mask, count) rows for mask > 0, and (frame, instance, visible)."""
+
+    f: np.ndarray
+    i: np.ndarray
+    j: np.ndarray
+    c: np.ndarray
+    vf: np.ndarray
+    vi: np.ndarray
+    vc: np.ndarray
+
+
+def _triples(compact: np.ndarray, n_inst: int, obs: list[FrameObservation]) -> _Triples:
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("f", "i", "j", "c", "vf", "vi", "vc")}
+    for o in obs:
+        inst = compact[o.index]
+        on = inst >= 0
+        inst = inst[on].astype(np.int64)
+        mask = o.mask[on].astype(np.int64)
+        if inst.size == 0:
+            continue
+        vis = np.bincount(inst, minlength=n_inst)
+        nz = np.flatnonzero(vis)
+        parts["vf"].append(np.full(nz.size, o.frame, np.int64))
+        parts["vi"].append(nz)
+        parts["vc"].append(vis[nz])
+        fg = mask > 0
+        span = int(mask.max(initial=0)) + 1
+        keys, cnt = np.unique(inst[fg] * span + mask[fg], return_counts=True)
+        parts["f"].append(np.full(keys.size, o.frame, np.int64))
+        parts["i"].append(keys // span)
+        parts["j"].append(keys % span)
+        parts["c"].append(cnt.astype(np.int64))
+    cat = {k: (np.concatenate(v) if v else np.zeros(0, np.int64)) for k, v in parts.items()}
+    return _Triples(**cat)
+
+
+def _table(t: _Triples, root: np.ndarray, n_points: np.ndarray, ids: np.ndarray) -> InstanceFrameTable:
+    """Re-sum the triples under ``root`` (instance -> merged instance)."""
+    n_r = len(n_points)
+    span_j = int(t.j.max(initial=0)) + 1
+    # (frame, root) visible counts.
+    vkey, vis = _sum_by(t.vf * n_r + root[t.vi], t.vc)
+    # (frame, root, mask) counts, then the best mask per (frame, root).
+    fr = t.f * n_r + root[t.i]
+    ckey, cnt = _sum_by(fr * span_j + t.j, t.c)
+    gkey, gmask, gcount = _group_max(ckey // span_j, ckey % span_j, cnt)
+    best_mask = np.zeros(len(vkey), np.int64)
+    best_count = np.zeros(len(vkey), np.int64)
+    pos = np.searchsorted(vkey, gkey)
+    best_mask[pos] = gmask
+    best_count[pos] = gcount
+    return InstanceFrameTable(
+        frame=vkey // n_r,
+        inst=vkey % n_r,
+        visible=vis,
+        best_mask=best_mask,
+        best_count=best_count,
+        n_points=n_points,
+        instance_ids=ids,
+    )
+
+
+def frame_table(labels: np.ndarray, obs: list[FrameObservation]) -> InstanceFrameTable:
+    """Eq. 3-4 statistics for every (frame, instance) of a labelling.
+
+    Parameters
+    ----------
+    labels : (N,) int
+        Instance label per point, 0 = none.
+    obs : list of FrameObservation
+    """
+    ids, inv = np.unique(labels, return_inverse=True)
+    compact = inv.astype(np.int64)
+    if ids.size and ids[0] == 0:
+        ids = ids[1:]
+        compact -= 1  # label 0 -> -1 (ignored)
+    n_points = np.bincount(compact[compact >= 0], minlength=len(ids)).astype(np.int64)
+    t = _triples(compact, len(ids), obs)
+    return _table(t, np.arange(len(ids)), n_points, ids)
+
+
+def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of merged-instance ids that the rule says to merge."""
+    n_r = len(tab.n_points)
+    clean = (tab.alpha > cfg.k_proj) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
+    f, r, j = tab.frame[clean], tab.inst[clean], tab.best_mask[clean]
+    if f.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    span_j = int(j.max()) + 1
+    _, group = np.unique(f * span_j + j, return_inverse=True)
+    ones = np.ones(f.size, np.int32)
+    g = sparse.csr_matrix((ones, (group, r)), shape=(int(group.max()) + 1, n_r))
+    support = (g.T @ g).tocoo()
+    off = support.row < support.col
+    a, b, s = support.row[off], support.col[off], support.data[off]
+    if a.size == 0:
+        return a.astype(np.int64), b.astype(np.int64)
+    if cfg.min_support_ratio > 0:
+        _, frame_c = np.unique(f, return_inverse=True)
+        v = sparse.csr_matrix((ones, (frame_c, r)), shape=(int(frame_c.max()) + 1, n_r))
+        covis = (v.T @ v).tocsr()
+        denom = np.asarray(covis[a, b]).ravel()
+        keep = (s >= cfg.min_support) & (s >= cfg.min_support_ratio * denom)
+    else:
+        keep = s >= cfg.min_support
+    return a[keep].astype(np.int64), b[keep].astype(np.int64)
+
+
+def merge_instances(
+    labels: np.ndarray, obs: list[FrameObservation], config: MergeConfig | None = None
+) -> tuple[np.ndarray, int]:
+    """Merge instances that the frames show on one mask, until stable.
+
+    Parameters
+    ----------
+    labels : (N,) int32
+        Instance label per point (0 = none), e.g. the vote winners of Eq. 2.
+    obs : list of FrameObservation
+
+    Returns
+    -------
+    labels : (N,) int32
+        Merged labels; each merged instance takes the smallest original label of its parts.
+    iterations : int
+        Merge iterations run.
+    """
+    cfg = config or MergeConfig()
+    ids, inv = np.unique(labels, return_inverse=True)
+    compact = inv.astype(np.int64)
+    if ids.size and ids[0] == 0:
+        ids = ids[1:]
+        compact -= 1
+    n = len(ids)
+    if not cfg.enabled or n < 2:
+        return labels.astype(np.int32), 0
+    base_points = np.bincount(compact[compact >= 0], minlength=n).astype(np.int64)
+    t = _triples(compact, n, obs)
+    root = np.arange(n)
+    it = 0
+    for it in range(1, cfg.max_iters + 1):
+        # Relabel roots compactly so the table has one row per merged instance.
+        uniq_root, rc = np.unique(root, return_inverse=True)
+        n_points = np.bincount(rc, weights=base_points, minlength=len(uniq_root)).astype(np.int64)
+        tab = _table(t, rc, n_points, uniq_root)
+        a, b = _merge_edges(tab, cfg)
+        if a.size == 0:
+            it -= 1
+            break
+        m = len(uniq_root)
+        graph = sparse.coo_matrix((np.ones(a.size, np.int8), (a, b)), shape=(m, m))
+        _, comp = connected_components(graph, directed=False)
+        # Each component keeps its smallest member id: deterministic, order-free.
+        comp_min = np.full(int(comp.max()) + 1, n, np.int64)
+        np.minimum.at(comp_min, comp, uniq_root)
+        root = comp_min[comp[rc]]
+    out = np.zeros_like(labels, dtype=np.int32)
+    has = compact >= 0
+    out[has] = ids[root[compact[has]]]
+    return out, it
+
+
+def instance_scores(tab: InstanceFrameTable, k_proj: float) -> np.ndarray:
+    """Multi-view confidence per instance: the mean mask score beta over the frames where
+    the instance is valid (alpha > k_proj), shrunk towards 0 for instances seen in few
+    frames (``n / (n + 1)``), so a fragment seen once does not outrank a whole object.
+    Instances never valid fall back to frames where any of their points are visible, at
+    half weight. Shape (I,), float64 in [0, 1]."""
+    n = len(tab.n_points)
+    valid = tab.alpha > k_proj
+    beta = tab.beta
+    nv = np.bincount(tab.inst[valid], minlength=n).astype(np.float64)
+    sv = np.bincount(tab.inst[valid], weights=beta[valid], minlength=n)
+    na = np.bincount(tab.inst, minlength=n).astype(np.float64)
+    sa = np.bincount(tab.inst, weights=beta, minlength=n)
+    score = np.where(nv > 0, sv / np.maximum(nv, 1) * nv / (nv + 1), 0.0)
+    fallback = 0.5 * sa / np.maximum(na, 1) * na / (na + 1)
+    return np.where(nv > 0, score, fallback)

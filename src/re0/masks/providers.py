@@ -1,0 +1,267 @@
+"""Weight-free mask providers: precomputed label images, oracle, noisy oracle, classical.
+
+A provider spec is a string: ``precomputed:DIR``, ``oracle``, ``oracle-noisy``,
+``classical`` (and ``sam`` when the model is present, see :mod:`re0.masks.sam`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from re0.masks.base import MaskProvider
+from re0.scene.types import Frame, Scene, SceneError
+
+
+def resize_labels(labels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize of a label image on pixel centres (never blends ids)."""
+    h, w = shape
+    if labels.shape == (h, w):
+        return labels
+    rows = ((np.arange(h) + 0.5) * labels.shape[0] / h).astype(np.int64)
+    cols = ((np.arange(w) + 0.5) * labels.shape[1] / w).astype(np.int64)
+    return labels[rows[:, None], cols[None, :]]
+
+
+def read_label_png(path: Path) -> np.ndarray:
+    """Read a uint8/uint16 label PNG as an (H, W) int32 array (0 = background)."""
+    try:
+        with Image.open(path) as im:
+            im.load()
+            arr = np.asarray(im)
+    except FileNotFoundError as err:
+        raise SceneError(f"{path}: mask image missing") from err
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
+        raise SceneError(f"{path}: corrupt or unreadable mask image ({err})") from err
+    if arr.ndim == 3:
+        raise SceneError(f"{path}: mask images must be single-channel label images")
+    if arr.dtype.kind not in "ui":
+        raise SceneError(f"{path}: mask image must hold integer ids, got {arr.dtype}")
+    return arr.astype(np.int32)
+
+
+def write_label_png(path: Path, labels: np.ndarray) -> None:
+    """Write a label image as uint8 PNG when ids fit, else uint16 (atomically)."""
+    if labels.max(initial=0) >= 65536 or labels.min(initial=0) < 0:
+        raise ValueError("label ids must lie in 0..65535 for PNG")
+    dtype = np.uint8 if labels.max(initial=0) < 256 else np.uint16
+    tmp = path.with_name(f".{path.name}.tmp")
+    Image.fromarray(labels.astype(dtype)).save(tmp, format="PNG")
+    tmp.replace(path)
+
+
+def _key(name: str, cfg: object) -> str:
+    payload = json.dumps({"name": name, "cfg": asdict(cfg) if cfg is not None else None})  # type: ignore[call-overload]
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+class PrecomputedProvider:
+    """Label images made elsewhere (CropFormer, SAM exports, ``re0 masks``): ``DIR/N.png``.
+
+    Images of any size are resized nearest-neighbour to the processing resolution.
+    """
+
+    def __init__(self, folder: Path, scene: Scene | None = None) -> None:
+        self.folder = Path(folder)
+        self.name = f"precomputed:{self.folder}"
+        if not self.folder.is_dir():
+            raise SceneError(f"{self.folder}: mask folder not found")
+        self.files = {int(p.stem): p for p in self.folder.glob("*.png") if p.stem.isdigit()}
+        if not self.files:
+            raise SceneError(f"{self.folder}: no mask images (expected N.png per frame)")
+        if scene is not None:
+            missing = [f for f in scene.frame_ids if f not in self.files]
+            if missing:
+                raise SceneError(
+                    f"{self.folder}: no mask for {len(missing)} of {len(scene.frame_ids)} frames "
+                    f"(first: {missing[0]}.png)"
+                )
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        path = self.files.get(frame.index)
+        if path is None:
+            raise SceneError(f"{self.folder / f'{frame.index}.png'}: mask image missing")
+        return resize_labels(read_label_png(path), frame.shape)
+
+    def cache_key(self) -> str:
+        return _key(self.name, None)
+
+
+class OracleProvider(PrecomputedProvider):
+    """The ground-truth instance images of a synthetic (or annotated) scene: ``gt_masks/N.png``."""
+
+    def __init__(self, scene: Scene) -> None:
+        super().__init__(scene.root / "gt_masks", scene)
+        self.name = "oracle"
+
+
+@dataclass
+class NoiseConfig:
+    """Per-frame perturbations of the oracle masks, as real 2D segmenters make them."""
+
+    seed: int = 0
+    """Seed; each frame's perturbation is a function of (seed, frame index)."""
+
+    p_split: float = 0.15
+    """Probability that a mask is split in two across its major axis."""
+
+    p_merge: float = 0.10
+    """Probability that a mask is merged with one of its touching neighbours."""
+
+    p_drop: float = 0.10
+    """Probability that a mask is dropped (becomes background)."""
+
+    erode: int = 1
+    """Pixels of border eroded from every mask (boundaries are where masks are wrong)."""
+
+
+def _neighbour_pairs(labels: np.ndarray) -> np.ndarray:
+    """(P, 2) unique pairs (a < b) of nonzero labels that touch horizontally or vertically."""
+    a = np.concatenate([labels[:, :-1].ravel(), labels[:-1, :].ravel()])
+    b = np.concatenate([labels[:, 1:].ravel(), labels[1:, :].ravel()])
+    keep = (a != b) & (a > 0) & (b > 0)
+    pairs = np.sort(np.stack([a[keep], b[keep]], axis=1), axis=1)
+    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
+
+
+def erode_labels(labels: np.ndarray, r: int) -> np.ndarray:
+    """Set to 0 every pixel within ``r`` (4-neighbour steps) of a different label."""
+    out = labels.copy()
+    for _ in range(r):
+        p = np.pad(out, 1, mode="edge")
+        same = (
+            (p[1:-1, :-2] == out)
+            & (p[1:-1, 2:] == out)
+            & (p[:-2, 1:-1] == out)
+            & (p[2:, 1:-1] == out)
+        )
+        out = np.where(same, out, 0)
+    return out
+
+
+def perturb_labels(labels: np.ndarray, rng: np.random.Generator, cfg: NoiseConfig) -> np.ndarray:
+    """Split, merge, drop and erode the masks of one label image (vectorised over labels)."""
+    labels = labels.astype(np.int64)
+    n = int(labels.max(initial=0)) + 1
+    ids = np.arange(n)
+    # Merge: each chosen mask adopts the id of one touching neighbour.
+    remap = ids.copy()
+    pairs = _neighbour_pairs(labels)
+    if len(pairs):
+        chosen = rng.random(len(pairs)) < cfg.p_merge
+        # Resolve chains by always mapping to the smaller id of the pair.
+        for a, b in pairs[chosen]:
+            remap[remap == remap[b]] = remap[a]
+    drop = rng.random(n) < cfg.p_drop
+    remap[drop] = 0
+    remap[0] = 0
+    out = remap[labels]
+    # Split: pixels of a chosen mask on the positive side of its major axis get a new id.
+    split = rng.random(n) < cfg.p_split
+    split[0] = False
+    if split.any():
+        h, w = out.shape
+        yy, xx = np.mgrid[0:h, 0:w]
+        flat = out.ravel()
+        cnt = np.bincount(flat, minlength=n).astype(np.float64)
+        cnt[cnt == 0] = 1
+        mx = np.bincount(flat, xx.ravel(), n) / cnt
+        my = np.bincount(flat, yy.ravel(), n) / cnt
+        dx = xx.ravel() - mx[flat]
+        dy = yy.ravel() - my[flat]
+        sxx = np.bincount(flat, dx * dx, n)
+        syy = np.bincount(flat, dy * dy, n)
+        sxy = np.bincount(flat, dx * dy, n)
+        # Major-axis angle of each mask's pixel covariance.
+        theta = 0.5 * np.arctan2(2 * sxy, sxx - syy)
+        side = dx * np.cos(theta[flat]) + dy * np.sin(theta[flat]) > 0
+        move = split[flat] & side
+        flat = np.where(move, flat + n, flat)
+        out = flat.reshape(h, w)
+    if cfg.erode > 0:
+        out = erode_labels(out, cfg.erode)
+    return out.astype(np.int32)
+
+
+class NoisyOracleProvider(OracleProvider):
+    """The oracle masks, perturbed per frame (split, merged, dropped, eroded)."""
+
+    def __init__(self, scene: Scene, config: NoiseConfig | None = None) -> None:
+        super().__init__(scene)
+        self.config = config or NoiseConfig()
+        self.name = "oracle-noisy"
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        clean = super().__call__(frame)
+        rng = np.random.default_rng([self.config.seed, frame.index])
+        return perturb_labels(clean, rng, self.config)
+
+    def cache_key(self) -> str:
+        return _key(self.name, self.config)
+
+
+@dataclass
+class ClassicalConfig:
+    """Felzenszwalb graph segmentation on colour + depth (no weights)."""
+
+    scale: float = 200.0
+    """Felzenszwalb's scale: larger gives larger segments."""
+
+    sigma: float = 0.8
+    """Gaussian pre-smoothing (pixels)."""
+
+    min_size: int = 150
+    """Smallest segment, pixels at the processing resolution."""
+
+    depth_weight: float = 60.0
+    """How many colour levels (0..255) one metre of depth difference counts as."""
+
+
+class ClassicalProvider:
+    """A weight-free segmenter so any scan can be run without a model."""
+
+    def __init__(self, config: ClassicalConfig | None = None) -> None:
+        self.config = config or ClassicalConfig()
+        self.name = "classical"
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        from skimage.segmentation import felzenszwalb
+
+        c = self.config
+        img = np.concatenate(
+            [frame.color.astype(np.float32), (frame.depth * c.depth_weight)[..., None]], axis=2
+        )
+        seg = felzenszwalb(
+            img, scale=c.scale, sigma=c.sigma, min_size=c.min_size, channel_axis=-1
+        ).astype(np.int32)
+        seg += 1
+        seg[frame.depth <= 0] = 0  # no depth: nothing to lift, keep it out of the masks
+        return seg
+
+    def cache_key(self) -> str:
+        return _key(self.name, self.config)
+
+
+PROVIDERS = ("oracle", "oracle-noisy", "classical", "sam", "precomputed:DIR")
+
+
+def make_provider(spec: str, scene: Scene, noise_seed: int = 0) -> MaskProvider:
+    """Build a provider from its spec string (see module docs)."""
+    if spec.startswith("precomputed:"):
+        return PrecomputedProvider(Path(spec.split(":", 1)[1]), scene)
+    if spec == "oracle":
+        return OracleProvider(scene)
+    if spec == "oracle-noisy":
+        return NoisyOracleProvider(scene, NoiseConfig(seed=noise_seed))
+    if spec == "classical":
+        return ClassicalProvider()
+    if spec == "sam":
+        from re0.masks.sam import make_sam_provider  # type: ignore[import-not-found,unused-ignore]
+
+        return make_sam_provider()  # type: ignore[no-any-return,unused-ignore]
+    raise SceneError(f"--masks {spec!r}: unknown provider (choose from {', '.join(PROVIDERS)})")

@@ -1,0 +1,157 @@
+"""Writing a segmentation: ``instances.npz``, ScanNet submission files, PLY, ``summary.json``.
+
+Everything is first written into a staging folder inside ``OUT`` and then renamed into
+place, ``summary.json`` last, so a crash never leaves a half-written file: either the
+old outputs or the new ones (a present ``summary.json`` means the set is complete).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from re0.scene.ply import write_ply
+from re0.scene.types import SceneError
+
+
+def instance_colors(n: int, seed: int = 0) -> np.ndarray:
+    """(n + 1, 3) uint8 distinct colours; row 0 (no instance) is grey."""
+    k = np.arange(n, dtype=np.float64)
+    hue = (k * 0.618033988749895 + 0.1 * seed) % 1.0
+    sat = 0.55 + 0.35 * ((k * 0.37) % 1.0)
+    val = 0.75 + 0.25 * ((k * 0.53) % 1.0)
+    h6 = hue * 6
+    i = np.floor(h6).astype(int) % 6
+    f = h6 - np.floor(h6)
+    p, q, t = val * (1 - sat), val * (1 - sat * f), val * (1 - sat * (1 - f))
+    table = np.stack(
+        [
+            np.choose(i, [val, q, p, p, t, val]),
+            np.choose(i, [t, val, val, q, p, p]),
+            np.choose(i, [p, p, t, val, val, q]),
+        ],
+        axis=1,
+    )
+    out = np.vstack([[0.5, 0.5, 0.5], table]) if n else np.array([[0.5, 0.5, 0.5]])
+    return (out * 255).round().astype(np.uint8)
+
+
+def mask_file_bytes(mask: np.ndarray) -> bytes:
+    """A ScanNet ``pred_mask`` file: one ``0``/``1`` line per point, built without a loop."""
+    buf = np.empty((mask.size, 2), dtype=np.uint8)
+    buf[:, 0] = np.where(mask, ord("1"), ord("0"))
+    buf[:, 1] = ord("\n")
+    return buf.tobytes()
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def prepare_out_dir(out: Path) -> Path:
+    """Create ``out`` (and parents); one-line errors for a file in the way or no permission."""
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"{out}: output path exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=out, prefix=".re0-probe-", delete=True)
+        probe.close()
+    except PermissionError as err:
+        raise SceneError(f"{out}: no permission to write here") from err
+    except OSError as err:
+        raise SceneError(f"{out}: cannot write ({err.strerror})") from err
+    return out
+
+
+def write_segmentation(
+    out: Path,
+    scene_name: str,
+    points: np.ndarray,
+    point_instance: np.ndarray,
+    scores: np.ndarray,
+    labels: np.ndarray | None,
+    arrays: dict[str, np.ndarray],
+    summary: dict[str, Any],
+) -> dict[str, Path]:
+    """Write all outputs of one scene atomically.
+
+    Parameters
+    ----------
+    out : Path
+        Output folder (created).
+    scene_name : str
+    points : (N, 3) float32
+    point_instance : (N,) int32
+        1..K, 0 = none.
+    scores : (K,) float
+        Confidence per instance.
+    labels : (K,) int or None
+        ScanNet200 class id per instance (0 = unknown, before semantics).
+    arrays : dict
+        Extra arrays for ``instances.npz``.
+    summary : dict
+        Contents of ``summary.json`` (paths written are added).
+    """
+    out = prepare_out_dir(out)
+    k = int(scores.shape[0])
+    lab = np.zeros(k, np.int64) if labels is None else np.asarray(labels, np.int64)
+    stage = Path(tempfile.mkdtemp(prefix=".re0-stage-", dir=out))
+    try:
+        names: dict[str, Path] = {}
+        # instances.npz
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            point_instance=point_instance.astype(np.int32),
+            scores=scores.astype(np.float32),
+            labels=lab.astype(np.int32),
+            **arrays,
+        )
+        _write_bytes(stage / "instances.npz", buf.getvalue())
+        names["npz"] = out / "instances.npz"
+        # ScanNet submission: <scene>.txt + pred_mask/<scene>_<k>.txt
+        (stage / "pred_mask").mkdir()
+        lines = []
+        for i in range(k):
+            fname = f"{scene_name}_{i + 1:03d}.txt"
+            _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(point_instance == i + 1))
+            lines.append(f"pred_mask/{fname} {int(lab[i])} {float(scores[i]):.6f}\n")
+        _write_bytes(stage / f"{scene_name}.txt", "".join(lines).encode())
+        names["submission"] = out / f"{scene_name}.txt"
+        # PLY coloured by instance
+        colors = instance_colors(k)[point_instance]
+        write_ply(stage / f"{scene_name}_instances.ply", points, colors)
+        names["ply"] = out / f"{scene_name}_instances.ply"
+        summary = dict(summary)
+        summary["outputs"] = {key: str(p) for key, p in names.items()}
+        _write_bytes(stage / "summary.json", json.dumps(summary, indent=2).encode())
+
+        # Commit: summary.json first removed, then everything moved, summary.json last.
+        final_summary = out / "summary.json"
+        if final_summary.exists():
+            final_summary.unlink()
+        old_masks = out / "pred_mask"
+        if old_masks.exists():
+            trash = Path(tempfile.mkdtemp(prefix=".re0-old-", dir=out))
+            old_masks.rename(trash / "pred_mask")
+            shutil.rmtree(trash, ignore_errors=True)
+        for p in stage.iterdir():
+            if p.name != "summary.json":
+                os.replace(p, out / p.name)
+        os.replace(stage / "summary.json", final_summary)
+    except OSError as err:
+        raise SceneError(f"{out}: writing outputs failed ({err.strerror or err})") from err
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    names["summary"] = out / "summary.json"
+    return names

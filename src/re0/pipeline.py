@@ -1,0 +1,210 @@
+"""The 3D pipeline: frames -> masks -> projection -> alignment + votes -> merge -> filter.
+
+Frames stream through once; each frame leaves only its sparse observation (visible
+point indices, their mask ids and pixels) behind for the merge module.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from re0.lift.align import AlignConfig, align
+from re0.lift.filter import FilterConfig, filter_small, relabel
+from re0.lift.merge import (
+    FrameObservation,
+    MergeConfig,
+    frame_table,
+    instance_scores,
+    merge_instances,
+)
+from re0.lift.projection import ProjectionConfig, project
+from re0.lift.votes import VoteTable
+from re0.masks.base import MaskProvider
+from re0.scene.scannet import ReadConfig
+from re0.scene.types import Frame, Scene, SceneError
+
+METHODS = ("re0", "paper")
+
+
+@dataclass
+class SegmentConfig:
+    """All settings of ``re0 segment``, one dataclass per stage."""
+
+    method: str = "re0"
+    """``re0`` (improved defaults) or ``paper`` (the paper's text: merge on any single frame)."""
+
+    read: ReadConfig = field(default_factory=ReadConfig)
+    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    merge: MergeConfig = field(default_factory=MergeConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+    def apply_method(self) -> SegmentConfig:
+        """Set the stage settings that differ between methods."""
+        if self.method not in METHODS:
+            raise SceneError(f"--method {self.method!r}: choose from {', '.join(METHODS)}")
+        if self.method == "paper":
+            self.merge.min_support_ratio = 0.0
+            self.merge.min_support = 1
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class SegmentResult:
+    """What the 3D stages produce for one scene.
+
+    Attributes
+    ----------
+    point_instance : (N,) int32
+        Instance per point, 1..K, 0 = none. Instances are numbered by descending score.
+    scores : (K,) float64
+        Confidence of each instance (row k-1 for instance k).
+    observations : list of FrameObservation
+        The sparse per-frame projections, for later stages (features).
+    frame_ids : list of int
+        Scene frame id of each observation's ``frame`` position.
+    seconds : dict
+        Wall time per stage.
+    counts : dict
+        Sizes worth reporting (frames, points, instances before/after merge...).
+    """
+
+    point_instance: np.ndarray
+    scores: np.ndarray
+    observations: list[FrameObservation]
+    frame_ids: list[int]
+    seconds: dict[str, float]
+    counts: dict[str, int]
+
+    @property
+    def n_instances(self) -> int:
+        return int(self.scores.shape[0])
+
+
+def _frames_timed(scene: Scene, seconds: dict[str, float]) -> Iterator[Frame]:
+    for fid in scene.frame_ids:
+        t0 = time.perf_counter()
+        frame = scene.load_frame(fid)
+        seconds["read"] += time.perf_counter() - t0
+        yield frame
+
+
+def _batches(frames: Iterator[Frame], size: int) -> Iterator[list[Frame]]:
+    batch: list[Frame] = []
+    for f in frames:
+        batch.append(f)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _predict(provider: MaskProvider, frames: list[Frame]) -> list[np.ndarray]:
+    batch_fn = getattr(provider, "predict_batch", None)
+    if batch_fn is not None and len(frames) > 1:
+        return list(batch_fn(frames))
+    return [provider(f) for f in frames]
+
+
+def segment(
+    scene: Scene,
+    provider: MaskProvider,
+    config: SegmentConfig | None = None,
+    progress: bool | None = None,
+) -> SegmentResult:
+    """Run the 3D stages of the paper (section 3.2-3.3) on one scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    provider : MaskProvider
+        2D masks per frame. Providers with ``predict_batch`` get frames in chunks of
+        ``provider.batch_size``.
+    config : SegmentConfig
+    progress : bool or None
+        Show a progress bar (None: only on a terminal).
+    """
+    cfg = config or SegmentConfig()
+    seconds = {k: 0.0 for k in ("read", "masks", "project", "align", "merge", "filter")}
+    points = np.ascontiguousarray(scene.points, dtype=np.float32)
+    votes = VoteTable(scene.n_points)
+    next_id = 1
+    observations: list[FrameObservation] = []
+    batch_size = int(getattr(provider, "batch_size", 1))
+    bar = tqdm(
+        total=len(scene.frame_ids),
+        desc=f"{scene.name}: frames",
+        unit="frame",
+        disable=(not progress) if progress is not None else None,
+        leave=False,
+    )
+    pos = 0
+    for batch in _batches(_frames_timed(scene, seconds), batch_size):
+        t0 = time.perf_counter()
+        label_images = _predict(provider, batch)
+        seconds["masks"] += time.perf_counter() - t0
+        for frame, labels in zip(batch, label_images, strict=True):
+            if labels.shape != frame.shape:
+                raise SceneError(
+                    f"{provider.name}: mask for frame {frame.index} is "
+                    f"{labels.shape[1]}x{labels.shape[0]}, expected {frame.shape[1]}x{frame.shape[0]}"
+                )
+            t0 = time.perf_counter()
+            proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
+            mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
+            t1 = time.perf_counter()
+            aligned, next_id = align(votes.labels[proj.index], mask, next_id, cfg.align)
+            votes.add(proj.index, aligned)
+            t2 = time.perf_counter()
+            seconds["project"] += t1 - t0
+            seconds["align"] += t2 - t1
+            observations.append(FrameObservation(pos, proj.index, mask, proj.pixel))
+            pos += 1
+            bar.update(1)
+    bar.close()
+
+    t0 = time.perf_counter()
+    before = votes.labels
+    n_before = int(np.unique(before[before > 0]).size)
+    merged, iters = merge_instances(before, observations, cfg.merge)
+    seconds["merge"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    kept = filter_small(merged, cfg.filter.min_points)
+    tab = frame_table(kept, observations)
+    raw_scores = instance_scores(tab, cfg.merge.k_proj)
+    score_by_label = np.zeros(int(kept.max(initial=0)) + 1)
+    score_by_label[tab.instance_ids] = raw_scores
+    point_instance, old_ids = relabel(kept, score_by_label)
+    scores = score_by_label[old_ids]
+    seconds["filter"] = time.perf_counter() - t0
+
+    counts = {
+        "frames": len(scene.frame_ids),
+        "frames_skipped": len(scene.skipped),
+        "points": scene.n_points,
+        "instances_aligned": n_before,
+        "instances_merged": int(np.unique(merged[merged > 0]).size),
+        "instances": int(scores.size),
+        "merge_iterations": iters,
+        "points_unassigned": int((point_instance == 0).sum()),
+        "vote_slots": votes.n_slots,
+    }
+    return SegmentResult(
+        point_instance=point_instance,
+        scores=scores,
+        observations=observations,
+        frame_ids=list(scene.frame_ids),
+        seconds=seconds,
+        counts=counts,
+    )

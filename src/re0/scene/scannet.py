@@ -1,0 +1,318 @@
+"""Reader for scans in ScanNet's export layout.
+
+::
+
+    SCENE/color/N.jpg                 colour frames (any size)
+    SCENE/depth/N.png                 uint16 depth, millimetres, 0 = invalid
+    SCENE/pose/N.txt                  4 x 4 camera-to-world
+    SCENE/intrinsic/intrinsic_color.txt, intrinsic_depth.txt   4 x 4 (ScanNet format)
+    SCENE/<scene>_vh_clean_2.ply      the point cloud (or the one .ply present)
+
+Colour and depth may differ in size and intrinsics (raw ScanNet: 1296 x 968 colour,
+640 x 480 depth). Both are brought to one processing resolution in the *depth*
+camera's geometry: depth is resized nearest-neighbour (blending depths across an
+edge invents surfaces), colour is resampled through the affine map between the two
+pinhole models, which is exact for co-located, undistorted cameras such as
+ScanNet's registered exports.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from re0.scene.ply import read_ply
+from re0.scene.types import Frame, Intrinsics, Scene, SceneError
+
+
+@dataclass
+class ReadConfig:
+    """How frames are selected and resized."""
+
+    frame_step: int = 10
+    """Use every k-th frame ("jump frame" of the paper; 10 there)."""
+
+    size: tuple[int, int] = (240, 320)
+    """Processing resolution (height, width) for masks, depth and projection (paper: 240 x 320)."""
+
+    depth_scale: float = 1000.0
+    """Depth PNG units per metre (ScanNet: millimetres, so 1000)."""
+
+    max_depth: float = 0.0
+    """Depth beyond this many metres is treated as invalid; 0 keeps everything."""
+
+    ply: str | None = field(default=None)
+    """Point cloud file inside the scene folder; None picks ``<scene>_vh_clean_2.ply``
+    or the one ``.ply`` present."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse ``"HxW"`` (e.g. ``"240x320"``) into ``(H, W)``."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise SceneError(f"--size {text!r}: expected HxW, e.g. 240x320") from err
+    if h <= 0 or w <= 0:
+        raise SceneError(f"--size {text!r}: height and width must be positive")
+    return h, w
+
+
+def read_matrix(path: Path, shape: tuple[int, int] = (4, 4)) -> np.ndarray:
+    """Read a whitespace-separated matrix (ScanNet pose / intrinsic files), float64."""
+    try:
+        values = np.array(path.read_text().split(), dtype=np.float64)
+    except FileNotFoundError as err:
+        raise SceneError(f"{path}: missing") from err
+    except (ValueError, UnicodeDecodeError) as err:
+        raise SceneError(f"{path}: not a whitespace-separated matrix of numbers") from err
+    if values.size != shape[0] * shape[1]:
+        raise SceneError(f"{path}: expected {shape[0]}x{shape[1]} numbers, found {values.size}")
+    return values.reshape(shape)
+
+
+def read_intrinsics(path: Path, width: int, height: int) -> Intrinsics:
+    """ScanNet 4 x 4 intrinsic matrix -> :class:`Intrinsics` for an image of the given size.
+
+    The 4th column (ScanNet's zeros, the paper's (bx, by)) is not distortion and is
+    ignored.
+    """
+    k = read_matrix(path)
+    if not np.isfinite(k).all() or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise SceneError(f"{path}: focal lengths must be finite and positive")
+    return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), width, height)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the image header, without decoding pixels."""
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except (OSError, UnidentifiedImageError) as err:
+        raise SceneError(f"{path}: not a readable image") from err
+
+
+def _numeric_stems(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
+    """Files named ``<integer><suffix>`` in a folder, by integer."""
+    out: dict[int, Path] = {}
+    if not folder.is_dir():
+        return out
+    for p in folder.iterdir():
+        if p.suffix.lower() in suffixes and p.stem.isdigit():
+            out[int(p.stem)] = p
+    return out
+
+
+def find_point_cloud(root: Path, name: str, ply: str | None = None) -> Path:
+    """The scene's point cloud: ``ply`` if given, else ``<name>_vh_clean_2.ply``, else the
+    only ``.ply`` in the folder (ignoring ``*.labels.ply``)."""
+    if ply is not None:
+        p = root / ply
+        if not p.is_file():
+            raise SceneError(f"{p}: point cloud not found")
+        return p
+    p = root / f"{name}_vh_clean_2.ply"
+    if p.is_file():
+        return p
+    cands = sorted(q for q in root.glob("*.ply") if not q.name.endswith(".labels.ply"))
+    if len(cands) == 1:
+        return cands[0]
+    if not cands:
+        raise SceneError(f"{root}: no .ply point cloud in the scene folder")
+    names = ", ".join(q.name for q in cands)
+    raise SceneError(f"{root}: several .ply files ({names}); say which with --ply")
+
+
+def color_to_depth_affine(color: Intrinsics, proc: Intrinsics) -> tuple[float, ...]:
+    """PIL affine coefficients mapping a processing pixel to the colour image pixel.
+
+    Both cameras share the optical centre, so a ray through processing pixel (u, v)
+    hits colour pixel ``u_c = fx_c / fx_p * (u - cx_p) + cx_c`` (same for v). PIL
+    samples at pixel centres offset by 0.5, hence the half-pixel terms.
+    """
+    ax = color.fx / proc.fx
+    ay = color.fy / proc.fy
+    bx = color.cx + 0.5 - ax * (proc.cx + 0.5)
+    by = color.cy + 0.5 - ay * (proc.cy + 0.5)
+    return (ax, 0.0, bx, 0.0, ay, by)
+
+
+def load_color(path: Path, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarray:
+    """Decode a colour image and resample it into the processing camera, (H, W, 3) uint8."""
+    try:
+        with Image.open(path) as im:
+            if im.size != (color_k.width, color_k.height):
+                raise SceneError(
+                    f"{path}: size {im.size[0]}x{im.size[1]} differs from the scene's colour "
+                    f"size {color_k.width}x{color_k.height}"
+                )
+            coeffs = color_to_depth_affine(color_k, proc_k)
+            # JPEG draft decoding at a reduced DCT scale is several times faster and
+            # loses nothing once we downsample anyway.
+            scale = min(color_k.width / proc_k.width, color_k.height / proc_k.height)
+            if scale >= 2 and im.format == "JPEG":
+                want = (
+                    max(1, int(color_k.width / scale * 1.01)),
+                    max(1, int(color_k.height / scale * 1.01)),
+                )
+                im.draft("RGB", want)
+                fx = im.size[0] / color_k.width
+                fy = im.size[1] / color_k.height
+                coeffs = (
+                    coeffs[0] * fx,
+                    0.0,
+                    coeffs[2] * fx,
+                    0.0,
+                    coeffs[4] * fy,
+                    coeffs[5] * fy,
+                )
+            im = im.convert("RGB")
+            out = im.transform(
+                (proc_k.width, proc_k.height),
+                Image.Transform.AFFINE,
+                coeffs,
+                resample=Image.Resampling.BILINEAR,
+            )
+            return np.asarray(out, dtype=np.uint8)
+    except SceneError:
+        raise
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
+        raise SceneError(f"{path}: corrupt or unreadable colour image ({err})") from err
+
+
+def load_depth(
+    path: Path, depth_size: tuple[int, int], size: tuple[int, int], scale: float, max_depth: float
+) -> np.ndarray:
+    """Decode a uint16 depth PNG into metres at the processing size, (H, W) float32."""
+    try:
+        with Image.open(path) as im:
+            im.load()
+            arr = np.asarray(im)
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
+        raise SceneError(f"{path}: corrupt or unreadable depth image ({err})") from err
+    if arr.ndim != 2 or arr.dtype.kind not in "ui":
+        raise SceneError(f"{path}: depth must be a single-channel integer PNG, got {arr.dtype}")
+    if arr.shape != depth_size:
+        raise SceneError(
+            f"{path}: depth is {arr.shape[1]}x{arr.shape[0]}, the scene's depth frames are "
+            f"{depth_size[1]}x{depth_size[0]}"
+        )
+    h, w = size
+    if arr.shape != (h, w):
+        # Nearest-neighbour on pixel centres.
+        rows = ((np.arange(h) + 0.5) * arr.shape[0] / h).astype(np.int64)
+        cols = ((np.arange(w) + 0.5) * arr.shape[1] / w).astype(np.int64)
+        arr = arr[rows[:, None], cols[None, :]]
+    depth = arr.astype(np.float32) / np.float32(scale)
+    if max_depth > 0:
+        depth[depth > max_depth] = 0.0
+    return depth
+
+
+def pose_problem(pose: np.ndarray) -> str | None:
+    """Why a camera-to-world pose is unusable, or None if it is a rigid transform."""
+    if not np.isfinite(pose).all():
+        return "non-finite pose"
+    r = pose[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-2) or np.linalg.det(r) <= 0:
+        return "pose is not a rotation"
+    if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6):
+        return "pose's last row is not 0 0 0 1"
+    return None
+
+
+def read_scannet(root: Path | str, config: ReadConfig | None = None) -> Scene:
+    """Open a scan in ScanNet layout. Frames are listed now and decoded lazily.
+
+    Frames are those with a colour image, a depth image and a pose, in numeric order,
+    every ``frame_step``-th of them. Frames whose pose is non-finite or not rigid, or
+    whose depth or pose file is missing, are skipped and counted in one warning.
+
+    Raises
+    ------
+    SceneError
+        One line naming the file, for anything that stops the scene from being read.
+    """
+    cfg = config or ReadConfig()
+    root = Path(root)
+    if not root.is_dir():
+        raise SceneError(f"{root}: not a folder")
+    if cfg.frame_step < 1:
+        raise SceneError(f"--frame-step {cfg.frame_step}: must be at least 1")
+    name = root.name
+    colors = _numeric_stems(root / "color", (".jpg", ".jpeg", ".png"))
+    if not colors:
+        raise SceneError(f"{root / 'color'}: no frames (expected color/N.jpg)")
+    depths = _numeric_stems(root / "depth", (".png",))
+    poses = _numeric_stems(root / "pose", (".txt",))
+
+    skipped: dict[int, str] = {}
+    ids = sorted(colors)[:: cfg.frame_step]
+    kept: list[int] = []
+    pose_cache: dict[int, np.ndarray] = {}
+    for fid in ids:
+        if fid not in depths:
+            skipped[fid] = f"missing {root / 'depth' / f'{fid}.png'}"
+            continue
+        if fid not in poses:
+            skipped[fid] = f"missing {root / 'pose' / f'{fid}.txt'}"
+            continue
+        pose = read_matrix(poses[fid])
+        why = pose_problem(pose)
+        if why:
+            skipped[fid] = f"{poses[fid]}: {why}"
+            continue
+        pose_cache[fid] = pose
+        kept.append(fid)
+    if not kept:
+        reasons = "; ".join(list(skipped.values())[:3])
+        raise SceneError(f"{root}: no usable frames ({reasons})")
+    if skipped:
+        first = next(iter(skipped.values()))
+        warnings.warn(
+            f"{root}: skipped {len(skipped)} of {len(ids)} frames (first: {first})",
+            stacklevel=2,
+        )
+
+    cw, ch = _image_size(colors[kept[0]])
+    dw, dh = _image_size(depths[kept[0]])
+    intr = root / "intrinsic"
+    color_k = read_intrinsics(intr / "intrinsic_color.txt", cw, ch)
+    depth_path = intr / "intrinsic_depth.txt"
+    depth_k = read_intrinsics(depth_path, dw, dh) if depth_path.exists() else color_k.scaled(dw, dh)
+    h, w = cfg.size
+    proc_k = depth_k.scaled(w, h)
+
+    points, pcolors = read_ply(find_point_cloud(root, name, cfg.ply))
+
+    def load(fid: int) -> Frame:
+        color = load_color(colors[fid], color_k, proc_k)
+        depth = load_depth(depths[fid], (dh, dw), (h, w), cfg.depth_scale, cfg.max_depth)
+        return Frame(
+            index=fid,
+            color=color,
+            depth=depth,
+            pose=pose_cache[fid],
+            intrinsics=proc_k,
+            color_path=colors[fid],
+            color_intrinsics=color_k,
+        )
+
+    return Scene(
+        name=name,
+        root=root,
+        points=points,
+        colors=pcolors,
+        frame_ids=kept,
+        load_frame=load,
+        skipped=skipped,
+    )
+
+
+def fov_degrees(k: Intrinsics) -> float:
+    """Horizontal field of view, for messages and sanity checks."""
+    return math.degrees(2 * math.atan(k.width / (2 * k.fx)))
