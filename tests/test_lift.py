@@ -65,16 +65,33 @@ def test_align_first_frame_all_new_in_mask_order() -> None:
     assert nxt == 3
 
 
-def test_votes_most_frequent_and_growth() -> None:
-    v = VoteTable(4, slots=1)
+def test_votes_most_frequent() -> None:
+    v = VoteTable(4)
     v.add(np.array([0, 1, 2]), np.array([1, 1, 2]))
-    v.add(np.array([0, 1]), np.array([2, 2]))  # point 0: {1:1, 2:1} tie -> first seen (1)
-    assert v.n_slots == 2
+    v.add(np.array([0, 1]), np.array([2, 2]))  # point 0: {1:1, 2:1} tie -> first to 1 (1)
     assert v.labels.tolist() == [1, 1, 2, 0]
     v.add(np.array([0, 3]), np.array([2, 0]))  # label 0 casts no vote
     assert v.labels.tolist() == [2, 1, 2, 0]
     v.add(np.array([0]), np.array([3]))
-    assert v.n_slots == 3 and v.labels[0] == 2
+    assert v.labels[0] == 2 and v.n_entries == 6
+
+
+def test_votes_match_a_dense_count_through_table_growth() -> None:
+    rng = np.random.default_rng(1)
+    n, labels = 3000, 40
+    v = VoteTable(n)
+    dense = np.zeros((n, labels + 1), np.int64)
+    for _ in range(30):
+        idx = np.sort(rng.choice(n, size=2000, replace=False))
+        lab = rng.integers(0, labels + 1, size=idx.size)
+        v.add(idx, lab)
+        on = lab > 0
+        dense[idx[on], lab[on]] += 1
+    # The winner always holds the maximum count (ties may go either way by arrival).
+    seen = dense.max(axis=1) > 0
+    assert (dense[np.arange(n), v.labels][seen] == dense.max(axis=1)[seen]).all()
+    assert (v.labels[~seen] == 0).all()
+    assert v.n_entries == int((dense[:, 1:] > 0).sum())
 
 
 def _obs(frame: int, index: list[int], mask: list[int]) -> FrameObservation:

@@ -26,7 +26,9 @@ from re0.scene.scannet import ReadConfig, parse_size
 from re0.scene.types import SceneError
 
 
-def _warn_one_line(message: Any, category: Any, filename: Any, lineno: Any, *a: Any, **k: Any) -> None:
+def _warn_one_line(
+    message: Any, category: Any, filename: Any, lineno: Any, *a: Any, **k: Any
+) -> None:
     print(f"re0: warning: {message}", file=sys.stderr)
 
 
@@ -36,39 +38,77 @@ def _warn_one_line(message: Any, category: Any, filename: Any, lineno: Any, *a: 
 def add_segment_options(p: argparse.ArgumentParser) -> None:
     """Options shared by ``segment`` and ``demo`` (and later ``batch``)."""
     g = p.add_argument_group("frames")
-    g.add_argument("--frame-step", type=int, default=ReadConfig.frame_step,
-                   help=doc(ReadConfig, "frame_step"))
-    g.add_argument("--size", type=parse_size, default=ReadConfig().size, metavar="HxW",
-                   help=doc(ReadConfig, "size", "240x320"))
-    g.add_argument("--depth-scale", type=float, default=ReadConfig.depth_scale,
-                   help=doc(ReadConfig, "depth_scale"))
+    g.add_argument(
+        "--frame-step", type=int, default=ReadConfig.frame_step, help=doc(ReadConfig, "frame_step")
+    )
+    g.add_argument(
+        "--size",
+        type=parse_size,
+        default=ReadConfig().size,
+        metavar="HxW",
+        help=doc(ReadConfig, "size", "240x320"),
+    )
+    g.add_argument(
+        "--depth-scale",
+        type=float,
+        default=ReadConfig.depth_scale,
+        help=doc(ReadConfig, "depth_scale"),
+    )
     g.add_argument("--ply", default=None, help=doc(ReadConfig, "ply"))
     g = p.add_argument_group("3D stages")
-    g.add_argument("--method", default="re0", choices=["re0", "paper"],
-                   help="re0: improved defaults (view-consensus merge); paper: the paper's "
-                        "text (merge on any single frame) (default: re0)")
-    g.add_argument("--depth-tol", type=float, default=ProjectionConfig.depth_tol,
-                   help=doc(ProjectionConfig, "depth_tol"))
-    g.add_argument("--depth-rel-tol", type=float, default=ProjectionConfig.depth_rel_tol,
-                   help=doc(ProjectionConfig, "depth_rel_tol"))
-    g.add_argument("--k-align", type=float, default=AlignConfig.k_align,
-                   help=doc(AlignConfig, "k_align"))
-    g.add_argument("--k-proj", type=float, default=MergeConfig.k_proj,
-                   help=doc(MergeConfig, "k_proj"))
-    g.add_argument("--k-mask", type=float, default=MergeConfig.k_mask,
-                   help=doc(MergeConfig, "k_mask"))
-    g.add_argument("--merge-ratio", type=float, default=None,
-                   help=doc(MergeConfig, "min_support_ratio") + "; --method paper sets 0")
+    g.add_argument(
+        "--method",
+        default="re0",
+        choices=["re0", "paper"],
+        help="re0: improved defaults (view-consensus merge); paper: the paper's "
+        "text (merge on any single frame) (default: re0)",
+    )
+    g.add_argument(
+        "--depth-tol",
+        type=float,
+        default=ProjectionConfig.depth_tol,
+        help=doc(ProjectionConfig, "depth_tol"),
+    )
+    g.add_argument(
+        "--depth-rel-tol",
+        type=float,
+        default=ProjectionConfig.depth_rel_tol,
+        help=doc(ProjectionConfig, "depth_rel_tol"),
+    )
+    g.add_argument(
+        "--k-align", type=float, default=AlignConfig.k_align, help=doc(AlignConfig, "k_align")
+    )
+    g.add_argument(
+        "--k-proj", type=float, default=MergeConfig.k_proj, help=doc(MergeConfig, "k_proj")
+    )
+    g.add_argument(
+        "--k-mask", type=float, default=MergeConfig.k_mask, help=doc(MergeConfig, "k_mask")
+    )
+    g.add_argument(
+        "--merge-ratio",
+        type=float,
+        default=None,
+        help=doc(MergeConfig, "min_support_ratio") + "; --method paper sets 0",
+    )
     g.add_argument("--no-merge", action="store_true", help="switch the merge module off")
-    g.add_argument("--min-points", type=int, default=FilterConfig.min_points,
-                   help=doc(FilterConfig, "min_points"))
+    g.add_argument(
+        "--min-points",
+        type=int,
+        default=FilterConfig.min_points,
+        help=doc(FilterConfig, "min_points"),
+    )
     g = p.add_argument_group("2D masks")
-    g.add_argument("--masks", default=None, metavar="PROVIDER",
-                   help="sam | classical | oracle | oracle-noisy | precomputed:DIR "
-                        "(default: sam when its model is present, else classical)")
+    g.add_argument(
+        "--masks",
+        default=None,
+        metavar="PROVIDER",
+        help="sam | classical | oracle | oracle-noisy | precomputed:DIR "
+        "(default: sam when its model is present, else classical)",
+    )
     g.add_argument("--noise-seed", type=int, default=0, help="seed of oracle-noisy (default: 0)")
-    g.add_argument("--no-cache", action="store_true",
-                   help="recompute masks even when the mask cache has them")
+    g.add_argument(
+        "--no-cache", action="store_true", help="recompute masks even when the mask cache has them"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -76,8 +116,12 @@ def segment_config(args: argparse.Namespace) -> Any:
     from re0.pipeline import SegmentConfig
 
     cfg = SegmentConfig(method=args.method)
-    cfg.read = ReadConfig(frame_step=args.frame_step, size=tuple(args.size),
-                          depth_scale=args.depth_scale, ply=args.ply)
+    cfg.read = ReadConfig(
+        frame_step=args.frame_step,
+        size=tuple(args.size),
+        depth_scale=args.depth_scale,
+        ply=args.ply,
+    )
     cfg.projection = ProjectionConfig(depth_tol=args.depth_tol, depth_rel_tol=args.depth_rel_tol)
     cfg.align = AlignConfig(k_align=args.k_align)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
@@ -116,8 +160,10 @@ def run_segment(scene_dir: Path, out: Path, args: argparse.Namespace) -> dict[st
     if args.masks is None and not args.quiet:
         print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
     provider = make_provider(spec, scene, noise_seed=args.noise_seed)
-    if not args.no_cache and spec not in ("oracle", "oracle-noisy") and not spec.startswith(
-        "precomputed:"
+    if (
+        not args.no_cache
+        and spec not in ("oracle", "oracle-noisy")
+        and not spec.startswith("precomputed:")
     ):
         try:
             from re0.masks.cache import CachedProvider  # type: ignore[attr-defined,unused-ignore]
@@ -160,8 +206,10 @@ def cmd_segment(args: argparse.Namespace) -> int:
         f"{c['points']} points ({c['points_unassigned']} unassigned); "
         + ", ".join(f"{k} {v:.2f}s" for k, v in s.items())
     )
-    print(f"outputs in {args.out}/ (instances.npz, {summary['scene']}.txt + pred_mask/, "
-          f"{summary['scene']}_instances.ply, summary.json)")
+    print(
+        f"outputs in {args.out}/ (instances.npz, {summary['scene']}.txt + pred_mask/, "
+        f"{summary['scene']}_instances.ply, summary.json)"
+    )
     return 0
 
 
@@ -178,8 +226,10 @@ def cmd_synth(args: argparse.Namespace) -> int:
         cfg.hole_fraction = args.holes
     t0 = time.perf_counter()
     out = write_scene(args.out, cfg)
-    print(f"synthetic scene {out.name} ({cfg.frames} frames) written to {out} "
-          f"in {time.perf_counter() - t0:.1f}s; ground truth in {out / 'gt'}")
+    print(
+        f"synthetic scene {out.name} ({cfg.frames} frames) written to {out} "
+        f"in {time.perf_counter() - t0:.1f}s; ground truth in {out / 'gt'}"
+    )
     return 0
 
 
@@ -227,10 +277,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         summary = run_segment(scene_dir, out, args)
         res = evaluate_dirs(out, scene_dir / "gt", EvalConfig(label_mode="agnostic"))
         secs = sum(summary["seconds"].values())
-        rows.append((spec, summary["counts"]["instances"], res["AP"], res["AP50"], res["AP25"],
-                     secs, out))
+        rows.append(
+            (spec, summary["counts"]["instances"], res["AP"], res["AP50"], res["AP25"], secs, out)
+        )
     print("3/3 class-agnostic evaluation (ScanNet protocol) against the exact ground truth:\n")
-    print(f"{'masks':<14} {'instances':>9} {'AP':>6} {'AP50':>6} {'AP25':>6} {'seconds':>8}  outputs")
+    print(
+        f"{'masks':<14} {'instances':>9} {'AP':>6} {'AP50':>6} {'AP25':>6} {'seconds':>8}  outputs"
+    )
     for spec, n, ap, ap50, ap25, secs, out in rows:
         print(f"{spec:<14} {n:>9d} {ap:>6.3f} {ap50:>6.3f} {ap25:>6.3f} {secs:>8.1f}  {out}")
     print(f"\nscene: {scene_dir}   ground truth: {scene_dir / 'gt'}")
@@ -249,47 +302,85 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"re0 {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    s = sub.add_parser("synth", help="write a synthetic room with exact ground truth",
-                       description="Write a synthetic scene in ScanNet layout, with gt/<scene>.txt "
-                                   "and per-frame gt_masks/N.png.")
+    s = sub.add_parser(
+        "synth",
+        help="write a synthetic room with exact ground truth",
+        description="Write a synthetic scene in ScanNet layout, with gt/<scene>.txt "
+        "and per-frame gt_masks/N.png.",
+    )
     s.add_argument("out", type=Path, help="scene folder to write (its name is the scene id)")
     s.add_argument("--seed", type=int, default=0, help="layout and colour seed (default: 0)")
     s.add_argument("--frames", type=int, default=60, help="camera frames (default: 60)")
-    s.add_argument("--depth-noise", type=float, default=None,
-                   help="std of depth noise in metres (default: the generator's)")
-    s.add_argument("--holes", type=float, default=None,
-                   help="fraction of depth pixels dropped (default: the generator's)")
+    s.add_argument(
+        "--depth-noise",
+        type=float,
+        default=None,
+        help="std of depth noise in metres (default: the generator's)",
+    )
+    s.add_argument(
+        "--holes",
+        type=float,
+        default=None,
+        help="fraction of depth pixels dropped (default: the generator's)",
+    )
     s.set_defaults(func=cmd_synth)
 
-    s = sub.add_parser("segment", help="segment one scan into 3D instances",
-                       description="Segment a scan in ScanNet layout; writes instances.npz, the "
-                                   "ScanNet submission files, a coloured PLY and summary.json.")
+    s = sub.add_parser(
+        "segment",
+        help="segment one scan into 3D instances",
+        description="Segment a scan in ScanNet layout; writes instances.npz, the "
+        "ScanNet submission files, a coloured PLY and summary.json.",
+    )
     s.add_argument("scene", type=Path, help="scan folder (ScanNet layout)")
     s.add_argument("--out", type=Path, required=True, help="output folder")
     add_segment_options(s)
     s.set_defaults(func=cmd_segment)
 
-    s = sub.add_parser("eval", help="evaluate predictions under the ScanNet protocol",
-                       description="ScanNet instance-segmentation evaluation (AP over IoU "
-                                   "0.50:0.95, AP50, AP25), pooled over scenes and per scene.")
-    s.add_argument("--pred", type=Path, required=True,
-                   help="folder with <scene>.txt + pred_mask/, or with one such folder per scene")
+    s = sub.add_parser(
+        "eval",
+        help="evaluate predictions under the ScanNet protocol",
+        description="ScanNet instance-segmentation evaluation (AP over IoU "
+        "0.50:0.95, AP50, AP25), pooled over scenes and per scene.",
+    )
+    s.add_argument(
+        "--pred",
+        type=Path,
+        required=True,
+        help="folder with <scene>.txt + pred_mask/, or with one such folder per scene",
+    )
     s.add_argument("--gt", type=Path, required=True, help="folder with ground truth <scene>.txt")
-    s.add_argument("--agnostic", action="store_true",
-                   help="class-agnostic: every instance one class, whatever its label")
-    s.add_argument("--label-mode", choices=["pred", "agnostic", "gt"], default=None,
-                   help="pred: predicted labels; agnostic; gt: each prediction takes the most "
-                        "frequent ground-truth class of its points (the paper's mAP_GT)")
-    s.add_argument("--include-wall-floor", action="store_true",
-                   help="evaluate all 200 classes (default: 198, without wall and floor)")
+    s.add_argument(
+        "--agnostic",
+        action="store_true",
+        help="class-agnostic: every instance one class, whatever its label",
+    )
+    s.add_argument(
+        "--label-mode",
+        choices=["pred", "agnostic", "gt"],
+        default=None,
+        help="pred: predicted labels; agnostic; gt: each prediction takes the most "
+        "frequent ground-truth class of its points (the paper's mAP_GT)",
+    )
+    s.add_argument(
+        "--include-wall-floor",
+        action="store_true",
+        help="evaluate all 200 classes (default: 198, without wall and floor)",
+    )
     s.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     s.set_defaults(func=cmd_eval)
 
-    s = sub.add_parser("demo", help="synthesise a room, segment it, evaluate it",
-                       description="End-to-end demo on a synthetic room: prints a table of AP "
-                                   "per mask provider and where the outputs are.")
-    s.add_argument("--out", type=Path, default=Path("out/demo"),
-                   help="folder for the scene and outputs (default: out/demo)")
+    s = sub.add_parser(
+        "demo",
+        help="synthesise a room, segment it, evaluate it",
+        description="End-to-end demo on a synthetic room: prints a table of AP "
+        "per mask provider and where the outputs are.",
+    )
+    s.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/demo"),
+        help="folder for the scene and outputs (default: out/demo)",
+    )
     s.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
     add_segment_options(s)
     s.set_defaults(func=cmd_demo)

@@ -64,8 +64,8 @@ def prepare_out_dir(out: Path) -> Path:
         raise SceneError(f"{out}: output path exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=out, prefix=".re0-probe-", delete=True)
-        probe.close()
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".re0-probe-"):
+            pass
     except PermissionError as err:
         raise SceneError(f"{out}: no permission to write here") from err
     except OSError as err:
@@ -110,13 +110,13 @@ def write_segmentation(
         names: dict[str, Path] = {}
         # instances.npz
         buf = io.BytesIO()
-        np.savez_compressed(
-            buf,
-            point_instance=point_instance.astype(np.int32),
-            scores=scores.astype(np.float32),
-            labels=lab.astype(np.int32),
+        payload: dict[str, Any] = {
+            "point_instance": point_instance.astype(np.int32),
+            "scores": scores.astype(np.float32),
+            "labels": lab.astype(np.int32),
             **arrays,
-        )
+        }
+        np.savez_compressed(buf, **payload)
         _write_bytes(stage / "instances.npz", buf.getvalue())
         names["npz"] = out / "instances.npz"
         # ScanNet submission: <scene>.txt + pred_mask/<scene>_<k>.txt

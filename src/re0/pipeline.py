@@ -155,9 +155,10 @@ def segment(
         seconds["masks"] += time.perf_counter() - t0
         for frame, labels in zip(batch, label_images, strict=True):
             if labels.shape != frame.shape:
+                got, want = labels.shape, frame.shape
                 raise SceneError(
-                    f"{provider.name}: mask for frame {frame.index} is "
-                    f"{labels.shape[1]}x{labels.shape[0]}, expected {frame.shape[1]}x{frame.shape[0]}"
+                    f"{provider.name}: mask for frame {frame.index} is {got[1]}x{got[0]}, "
+                    f"expected {want[1]}x{want[0]}"
                 )
             t0 = time.perf_counter()
             proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
@@ -198,7 +199,7 @@ def segment(
         "instances": int(scores.size),
         "merge_iterations": iters,
         "points_unassigned": int((point_instance == 0).sum()),
-        "vote_slots": votes.n_slots,
+        "vote_entries": votes.n_entries,
     }
     return SegmentResult(
         point_instance=point_instance,

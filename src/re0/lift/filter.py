@@ -25,7 +25,9 @@ def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
     return out
 
 
-def relabel(labels: np.ndarray, order_key: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def relabel(
+    labels: np.ndarray, order_key: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Renumber nonzero labels 1..K.
 
     Parameters

@@ -111,7 +111,7 @@ class InstanceFrameTable:
 def _group_max(
     key: np.ndarray, value: np.ndarray, count: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per unique ``key``: (key, value with the largest count, that count); ties -> smaller value."""
+    """Per unique ``key``: (key, value of the largest count, that count); ties: smaller value."""
     order = np.lexsort((-value, count, key))
     k = key[order]
     last = np.r_[k[1:] != k[:-1], True]
@@ -163,7 +163,9 @@ def _triples(compact: np.ndarray, n_inst: int, obs: list[FrameObservation]) -> _
     return _Triples(**cat)
 
 
-def _table(t: _Triples, root: np.ndarray, n_points: np.ndarray, ids: np.ndarray) -> InstanceFrameTable:
+def _table(
+    t: _Triples, root: np.ndarray, n_points: np.ndarray, ids: np.ndarray
+) -> InstanceFrameTable:
     """Re-sum the triples under ``root`` (instance -> merged instance)."""
     n_r = len(n_points)
     span_j = int(t.j.max(initial=0)) + 1

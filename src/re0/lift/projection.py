@@ -78,22 +78,31 @@ def project(
     """
     cfg = config or ProjectionConfig()
     h, w = depth.shape
-    cam = world_to_camera(points, pose)
-    z = cam[:, 2]
-    front = np.flatnonzero(z > 1e-6)
-    cam = cam[front]
-    z = z[front]
-    # Eq. 1 with (bx, by) = 0: ScanNet frames are undistorted.
-    col = np.floor(cam[:, 0] * np.float32(intrinsics.fx) / z + np.float32(intrinsics.cx + 0.5))
-    row = np.floor(cam[:, 1] * np.float32(intrinsics.fy) / z + np.float32(intrinsics.cy + 0.5))
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    idx = front[inside]
-    ci = col[inside].astype(np.int32)
-    ri = row[inside].astype(np.int32)
+    r = pose[:3, :3].astype(np.float32)
+    t = pose[:3, 3].astype(np.float32)
+    # (3, N) rows keep x, y, z contiguous; R^T (p - t) = R^T p - R^T t (rigid inverse).
+    cam = r.T @ points.T
+    cam -= (r.T @ t)[:, None]
+    x, y, z = cam
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_z = np.float32(1.0) / z
+    # Eq. 1 with (bx, by) = 0: ScanNet frames are undistorted. +0.5 then truncation =
+    # nearest pixel centre for the non-negative coordinates that survive the bounds test.
+    u = x * inv_z
+    u *= np.float32(intrinsics.fx)
+    u += np.float32(intrinsics.cx + 0.5)
+    v = y * inv_z
+    v *= np.float32(intrinsics.fy)
+    v += np.float32(intrinsics.cy + 0.5)
+    ok = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    idx = np.flatnonzero(ok)
+    ci = u[idx].astype(np.int32)
+    ri = v[idx].astype(np.int32)
     d = depth[ri, ci]
     tol = np.float32(cfg.depth_tol) + np.float32(cfg.depth_rel_tol) * d
-    ok = (d > 0) & (np.abs(z[inside] - d) < tol)
+    keep = (d > 0) & (np.abs(z[idx] - d) < tol)
+    idx, ri, ci = idx[keep], ri[keep], ci[keep]
     return Projection(
-        index=idx[ok].astype(np.int32),
-        pixel=np.stack([ri[ok], ci[ok]], axis=1).astype(np.int16),
+        index=idx.astype(np.int32),
+        pixel=np.stack([ri, ci], axis=1).astype(np.int16),
     )

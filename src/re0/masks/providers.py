@@ -261,7 +261,7 @@ def make_provider(spec: str, scene: Scene, noise_seed: int = 0) -> MaskProvider:
     if spec == "classical":
         return ClassicalProvider()
     if spec == "sam":
-        from re0.masks.sam import make_sam_provider  # type: ignore[import-not-found,unused-ignore]
+        from re0.masks.sam import make_sam_provider  # type: ignore[attr-defined,import-not-found,unused-ignore]
 
         return make_sam_provider()  # type: ignore[no-any-return,unused-ignore]
     raise SceneError(f"--masks {spec!r}: unknown provider (choose from {', '.join(PROVIDERS)})")

@@ -170,8 +170,8 @@ def load_color(path: Path, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarra
                     coeffs[4] * fy,
                     coeffs[5] * fy,
                 )
-            im = im.convert("RGB")
-            out = im.transform(
+            rgb = im.convert("RGB")
+            out = rgb.transform(
                 (proc_k.width, proc_k.height),
                 Image.Transform.AFFINE,
                 coeffs,

@@ -1,0 +1,135 @@
+"""End to end on a tiny hand-made scan: reader -> oracle masks -> 3D core -> outputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from re0.cli import main
+from re0.masks.providers import (
+    NoiseConfig,
+    OracleProvider,
+    PrecomputedProvider,
+    perturb_labels,
+    write_label_png,
+)
+from re0.pipeline import SegmentConfig, segment
+from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.types import SceneError
+from scenes import plane_scene
+
+
+def test_oracle_on_plane_splits_at_the_mask_border(tmp_path: Path) -> None:
+    root = plane_scene(tmp_path / "p", frames=4)
+    sc = read_scannet(root, ReadConfig(frame_step=1, size=(24, 32)))
+    res = segment(sc, OracleProvider(sc), SegmentConfig(), progress=False)
+    assert res.n_instances == 2
+    x = sc.points[:, 0]
+    left = np.bincount(res.point_instance[x < -0.1]).argmax()
+    right = np.bincount(res.point_instance[x > 0.1]).argmax()
+    assert left != right and {left, right} == {1, 2}
+    # Away from the border (one pixel = 8 cm here) every point has its half's label.
+    assert (res.point_instance[x < -0.1] == left).all()
+    assert (res.point_instance[x > 0.1] == right).all()
+    assert ((res.scores > 0) & (res.scores <= 1)).all()
+    assert set(res.seconds) >= {"read", "masks", "project", "align", "merge"}
+
+
+def test_precomputed_masks_any_size_nearest(tmp_path: Path) -> None:
+    root = plane_scene(tmp_path / "p", frames=2)
+    mdir = tmp_path / "masks"
+    mdir.mkdir()
+    for t in range(2):
+        lab = np.zeros((48, 64), np.int32)
+        lab[:, 32:] = 300  # uint16 ids survive
+        write_label_png(mdir / f"{t}.png", lab)
+    sc = read_scannet(root, ReadConfig(frame_step=1, size=(24, 32)))
+    lab = PrecomputedProvider(mdir, sc)(sc.load_frame(0))
+    assert lab.shape == (24, 32) and set(np.unique(lab)) == {0, 300}
+    (mdir / "1.png").unlink()
+    with pytest.raises(SceneError, match=r"no mask for 1 of 2 frames"):
+        PrecomputedProvider(mdir, sc)
+
+
+def test_perturbation_splits_merges_drops() -> None:
+    lab = np.zeros((40, 60), np.int32)
+    lab[:, :20], lab[:, 20:40], lab[:, 40:] = 1, 2, 3
+    rng = np.random.default_rng(0)
+    split = perturb_labels(lab, rng, NoiseConfig(p_split=1, p_merge=0, p_drop=0, erode=0))
+    assert len(np.unique(split)) == 6  # three masks, each in two
+    merged = perturb_labels(lab, rng, NoiseConfig(p_split=0, p_merge=1, p_drop=0, erode=0))
+    assert len(np.unique(merged)) == 1
+    dropped = perturb_labels(lab, rng, NoiseConfig(p_split=0, p_merge=0, p_drop=1, erode=0))
+    assert (dropped == 0).all()
+    eroded = perturb_labels(lab, rng, NoiseConfig(p_split=0, p_merge=0, p_drop=0, erode=1))
+    assert (eroded[:, 19:21] == 0).all() and (eroded[5, 5] == 1)
+
+
+def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    root = plane_scene(tmp_path / "p", frames=3)
+    out = tmp_path / "out"
+    rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle",
+               "--frame-step", "1", "--size", "24x32", "--quiet"])  # fmt: skip
+    assert rc == 0
+    npz = np.load(out / "instances.npz")
+    assert npz["point_instance"].shape == (80 * 56,)
+    lines = (out / "p.txt").read_text().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("pred_mask/p_001.txt 0 ")
+    mask = np.loadtxt(out / "pred_mask" / "p_001.txt", dtype=int)
+    assert mask.shape == (80 * 56,) and set(np.unique(mask)) == {0, 1}
+    summary = json.loads((out / "summary.json").read_text())
+    assert {"read", "masks", "project", "align", "merge"} <= set(summary["seconds"])
+    assert summary["config"]["merge"]["k_proj"] == 0.4
+    assert (out / "p_instances.ply").stat().st_size > 0
+    assert not [p for p in out.iterdir() if p.name.startswith(".re0")]
+
+
+@pytest.mark.parametrize(
+    "breakage, match",
+    [
+        ("wrong_depth_size", "depth/1.png: depth is"),
+        ("corrupt_png", "depth/1.png: corrupt"),
+        ("empty", "no frames"),
+        ("out_is_file", "not a folder"),
+    ],
+)
+def test_cli_fatal_inputs_one_line_no_outputs(
+    tmp_path: Path, capsys: pytest.CaptureFixture, breakage: str, match: str
+) -> None:
+    from PIL import Image
+
+    root = plane_scene(tmp_path / "p", frames=3)
+    out = tmp_path / "out"
+    if breakage == "wrong_depth_size":
+        Image.fromarray(np.zeros((10, 10), np.uint16)).save(root / "depth" / "1.png")
+    elif breakage == "corrupt_png":
+        (root / "depth" / "1.png").write_bytes(b"not a png at all")
+    elif breakage == "empty":
+        root = tmp_path / "empty"
+        root.mkdir()
+    else:
+        out.write_text("I am a file")
+    rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle",
+               "--frame-step", "1", "--size", "24x32", "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and err[0].startswith("re0: error: ") and match in err[0]
+    if out.is_dir():
+        assert list(out.iterdir()) == []
+
+
+def test_cli_skippable_frames_warn_and_count(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    root = plane_scene(tmp_path / "p", frames=4)
+    np.savetxt(root / "pose" / "2.txt", np.full((4, 4), -np.inf))
+    (root / "depth" / "3.png").unlink()
+    out = tmp_path / "out"
+    rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle",
+               "--frame-step", "1", "--size", "24x32", "--quiet"])  # fmt: skip
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "re0: warning:" in err and "skipped 2 of 4 frames" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"]["frames"] == 2 and summary["counts"]["frames_skipped"] == 2

@@ -1,0 +1,185 @@
+"""The ``sam`` provider: preprocessing units, and a real encoder + decoder run on a real frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from re0.masks import sam
+from re0.scene.types import Frame, Intrinsics, SceneError
+
+SCENE = Path(__file__).resolve().parents[2] / "shared" / "data" / "scene0378_00"
+
+
+# ------------------------------------------------------------------ preprocessing units
+
+
+def test_layout_default_tiles_and_sam_resize() -> None:
+    origins = sam.tile_origins((384, 512))
+    assert origins == [(0, 0), (0, 512), (384, 0), (384, 512)]
+    lay = sam.layout_for((240, 320), origins[3], (384, 512))
+    assert (lay.rh, lay.rw) == (384, 512) and lay.scale_x == pytest.approx(1.6)
+    # No tiles: SAM's ResizeLongestSide to 1024, short side rounded.
+    full = sam.layout_for((240, 320), (0, 0), None)
+    assert (full.rh, full.rw, full.th, full.tw) == (768, 1024, 1024, 1024)
+    odd = sam.layout_for((100, 300), (0, 0), None)
+    assert (odd.rh, odd.rw) == (341, 1024)
+
+
+def test_preprocess_tile_normalises_and_pads() -> None:
+    color = np.zeros((3, 4, 3), np.uint8)
+    color[..., 0] = 255
+    lay = sam.layout_for((3, 4), (0, 0), (16, 16))  # scaled x4 to 12 x 16, pad rows 12..15
+    x = sam.preprocess_tile(color, lay)
+    assert x.shape == (3, 16, 16) and x.dtype == np.float32
+    np.testing.assert_allclose(x[0, :12], (255 - 123.675) / 58.395, rtol=1e-5)
+    np.testing.assert_allclose(x[1, :12], (0 - 116.28) / 57.12, rtol=1e-5)
+    assert np.all(x[:, 12:] == 0)
+
+
+def test_coords_and_grid() -> None:
+    pts = sam.grid_points((240, 320), (2, 2))
+    assert pts.shape == (4, 2)
+    assert {tuple(p) for p in pts.tolist()} == {(80, 60), (240, 60), (80, 180), (240, 180)}
+    assert tuple(pts[0]) == (80.0, 60.0)  # level-0 point first
+    lay = sam.layout_for((240, 320), (384, 512), (384, 512))
+    np.testing.assert_allclose(sam.to_input_coords(pts[:1], lay), [[512 + 128, 384 + 96]])
+    big = sam.grid_points((240, 320), (8, 10))
+    assert len(np.unique(big, axis=0)) == 80
+
+
+def test_pe_grid_matches_sam_dense_pe() -> None:
+    full = sam.pe_grid(sam.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0))
+    assert full.shape == (64, 64, 2)
+    np.testing.assert_allclose(full[0, 0], [-63 / 64, -63 / 64])
+    np.testing.assert_allclose(full[0, 1], [-61 / 64, -63 / 64])  # x varies along columns
+    win = sam.pe_grid(sam.TileLayout(384, 512, 384, 512, 384, 512, 1.6, 1.6))
+    np.testing.assert_allclose(win, full[24:48, 32:64])
+
+
+def test_bilinear_matrix_and_upsample() -> None:
+    m = sam.bilinear_matrix(8, 4, 0.5)
+    np.testing.assert_allclose(m.sum(axis=1), 1.0)
+    ramp = np.arange(4, dtype=np.float32)
+    up = m @ ramp
+    assert np.all(np.diff(up) >= 0) and up[0] == 0 and up[-1] == 3
+    lay = sam.layout_for((240, 320), (0, 0), (384, 512))
+    logits = np.zeros((1, 96, 128), np.float32)
+    logits[0, :48, :64] = 5.0  # top-left quarter of the tile = top-left quarter of the frame
+    mask = sam.upsample_logits(logits, (240, 320), lay)[0] > 0
+    assert mask.shape == (240, 320)
+    assert abs(int(mask.sum()) - 120 * 160) <= 320
+
+
+def test_stability_clean_paint() -> None:
+    lg = np.full((1, 10, 10), -5.0, np.float32)
+    lg[0, 2:8, 2:8] = 5.0
+    assert sam.stability_scores(lg, 0.0, 1.0)[0] == pytest.approx(1.0)
+    m = np.zeros((20, 20), bool)
+    m[2:12, 2:12] = True
+    m[6, 6] = False  # hole
+    m[18, 18] = True  # island
+    c = sam.clean_mask(m, 4)
+    assert c[6, 6] and not c[18, 18]
+    big = np.zeros((2, 20, 20), bool)
+    big[0] = True
+    big[1, 5:10, 5:10] = True
+    lab = sam.paint_labels(big, 1)
+    assert lab.dtype == np.int32 and lab[0, 0] == 1 and lab[7, 7] == 2  # small on top
+
+
+def test_config_validation() -> None:
+    with pytest.raises(SceneError):
+        sam.SamConfig(tile_size=(100, 512))
+    with pytest.raises(SceneError):
+        sam.SamConfig(granularity="medium")
+
+
+# ----------------------------------------------------------------- real model runs
+
+
+def _models_or_skip() -> None:
+    from re0.models import list_models
+
+    if not all(m["sha_ok"] for m in list_models()):
+        pytest.skip("SAM models not fetched (run `re0 models --fetch` / scripts/fetch_models.sh)")
+
+
+def _frame(idx: int) -> Frame:
+    from PIL import Image
+
+    path = SCENE / "color" / f"{idx}.jpg"
+    if not path.is_file():
+        pytest.skip(f"test frame {path} not present")
+    color = np.asarray(Image.open(path).convert("RGB").resize((320, 240), Image.Resampling.BILINEAR))
+    intr = Intrinsics(287.0, 289.0, 161.0, 119.0, 320, 240)
+    return Frame(idx, color, np.ones((240, 320), np.float32), np.eye(4), intr, path)
+
+
+@pytest.fixture(scope="module")
+def provider() -> sam.SamProvider:
+    _models_or_skip()
+    return sam.SamProvider()
+
+
+def test_window_decoder_matches_stock_decoder() -> None:
+    """The edited graph on the full 64 x 64 window reproduces the stock decoder's output."""
+    _models_or_skip()
+    import onnxruntime as ort
+
+    from re0.models import model_path
+
+    dec_path = model_path("sam-decoder")
+    rng = np.random.default_rng(0)
+    emb = (rng.standard_normal((1, 256, 64, 64)) * 0.3).astype(np.float32)
+    pts = np.array([[[400.0, 300.0], [0.0, 0.0]]], np.float32)
+    lbl = np.array([[1.0, -1.0]], np.float32)
+    common = {
+        "image_embeddings": emb,
+        "point_coords": pts,
+        "point_labels": lbl,
+        "mask_input": np.zeros((1, 1, 256, 256), np.float32),
+        "has_mask_input": np.zeros(1, np.float32),
+    }
+    stock = ort.InferenceSession(str(dec_path), providers=["CPUExecutionProvider"])
+    ref = dict(zip(["masks", "iou", "low"], stock.run(None, {**common, "orig_im_size": np.array([1024.0, 1024.0], np.float32)}), strict=True))
+    edited = ort.InferenceSession(sam.build_window_decoder(dec_path.read_bytes()), providers=["CPUExecutionProvider"])
+    full = sam.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0)
+    masks, iou = edited.run(["all_masks", "all_iou"], {**common, "pe_grid": sam.pe_grid(full)})
+    assert masks.shape == (1, 4, 256, 256) and iou.shape == (1, 4)
+    k = int(np.argmax(iou[0, 1:])) + 1  # the stock export's pick for one point
+    np.testing.assert_allclose(iou[0, k], ref["iou"][0, 0], rtol=1e-5)
+    np.testing.assert_allclose(masks[0, k], ref["low"][0, 0], atol=1e-4)
+    # Prompt batches: two copies give the same answer twice.
+    m2, i2 = edited.run(["all_masks", "all_iou"], {**common, "point_coords": np.repeat(pts, 2, 0), "point_labels": np.repeat(lbl, 2, 0), "pe_grid": sam.pe_grid(full)})
+    np.testing.assert_allclose(i2[1], iou[0], rtol=1e-5)
+
+
+def test_real_frames_give_label_images(provider: sam.SamProvider) -> None:
+    frames = [_frame(i) for i in (0, 30, 60, 100)]
+    out = provider.predict_batch(frames)
+    assert provider.stats.encoder_runs == 1  # four frames, one encoder input
+    assert len(out) == 4
+    for lab in out:
+        assert lab.shape == (240, 320) and lab.dtype == np.int32
+        ids = np.unique(lab)
+        assert ids[0] >= 0
+        fg = ids[ids > 0]
+        assert len(fg) >= 3, "several masks per office frame"
+        np.testing.assert_array_equal(fg, np.arange(1, len(fg) + 1))  # contiguous ids
+        assert (lab > 0).mean() > 0.1
+    # Deterministic for the same batch.
+    again = provider.predict_batch(frames)
+    for a, b in zip(out, again, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_single_frame_call_and_cache_key(provider: sam.SamProvider) -> None:
+    lab = provider(_frame(0))
+    assert lab.shape == (240, 320) and lab.max() >= 3
+    key = provider.cache_key()
+    assert key.startswith("sam-")
+    other = sam.SamProvider(sam.SamConfig(pred_iou_thresh=0.9))
+    assert other.cache_key() != key

@@ -1,0 +1,88 @@
+"""The ScanNet-layout reader: sizes, intrinsics scaling, lazy frames, skipped frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from re0.scene.scannet import ReadConfig, parse_size, read_scannet
+from re0.scene.types import Intrinsics, SceneError
+from scenes import plane_scene
+
+
+def test_reads_and_resizes_to_processing_size(tmp_path: Path) -> None:
+    root = plane_scene(tmp_path / "sceneA", frames=5)
+    sc = read_scannet(root, ReadConfig(frame_step=2, size=(12, 16)))
+    assert sc.name == "sceneA"
+    assert sc.frame_ids == [0, 2, 4]
+    assert sc.points.shape == (80 * 56, 3) and sc.points.dtype == np.float32
+    f = sc.load_frame(2)
+    assert f.color.shape == (12, 16, 3) and f.color.dtype == np.uint8
+    assert f.depth.shape == (12, 16) and f.depth.dtype == np.float32
+    np.testing.assert_allclose(f.depth, 2.0)
+    # Depth intrinsics (32 x 24, f = 25.6) scaled by 1/2.
+    assert f.intrinsics.width == 16 and f.intrinsics.height == 12
+    assert f.intrinsics.fx == pytest.approx(12.8)
+    assert f.intrinsics.cx == pytest.approx((15.5 + 0.5) / 2 - 0.5)
+    assert f.pose[0, 3] == pytest.approx(0.1)
+    assert f.color_intrinsics is not None and f.color_intrinsics.width == 64
+
+
+def test_colour_resampled_into_depth_camera(tmp_path: Path) -> None:
+    # Colour at 2x the depth resolution with the same field of view: the processing
+    # colour must equal a plain 2x downsample of the colour image.
+    root = plane_scene(tmp_path / "s", frames=1, color_hw=(48, 64), depth_hw=(24, 32))
+    f = read_scannet(root, ReadConfig(size=(24, 32))).load_frame(0)
+    full = np.asarray(Image.open(root / "color" / "0.jpg"), dtype=np.float64)
+    down = full.reshape(24, 2, 32, 2, 3).mean(axis=(1, 3))
+    assert np.abs(f.color.astype(np.float64) - down)[2:-2, 2:-2].mean() < 4.0
+
+
+def test_scaled_intrinsics_keep_pixel_centres() -> None:
+    k = Intrinsics(100.0, 100.0, 31.5, 23.5, 64, 48).scaled(32, 24)
+    assert (k.cx, k.cy) == (15.5, 11.5)
+
+
+def test_non_finite_pose_and_missing_depth_are_skipped(tmp_path: Path) -> None:
+    root = plane_scene(tmp_path / "s", frames=4)
+    np.savetxt(root / "pose" / "1.txt", np.full((4, 4), -np.inf))
+    (root / "depth" / "2.png").unlink()
+    with pytest.warns(UserWarning, match="skipped 2 of 4 frames"):
+        sc = read_scannet(root, ReadConfig(frame_step=1))
+    assert sc.frame_ids == [0, 3]
+    assert "non-finite" in sc.skipped[1] and "2.png" in sc.skipped[2]
+
+
+@pytest.mark.parametrize(
+    "breakage, match",
+    [
+        ("wrong_depth_size", r"depth/1\.png: depth is 10x10"),
+        ("corrupt_png", r"depth/1\.png: corrupt or unreadable"),
+        ("corrupt_jpg", r"color/1\.jpg: corrupt or unreadable"),
+    ],
+)
+def test_broken_frames_name_the_file(tmp_path: Path, breakage: str, match: str) -> None:
+    root = plane_scene(tmp_path / "s", frames=3)
+    if breakage == "wrong_depth_size":
+        Image.fromarray(np.zeros((10, 10), np.uint16)).save(root / "depth" / "1.png")
+    elif breakage == "corrupt_png":
+        (root / "depth" / "1.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    else:
+        data = (root / "color" / "1.jpg").read_bytes()
+        (root / "color" / "1.jpg").write_bytes(data[: len(data) // 3])
+    sc = read_scannet(root, ReadConfig(frame_step=1, size=(12, 16)))
+    with pytest.raises(SceneError, match=match):
+        for _ in sc.frames():
+            pass
+
+
+def test_empty_folder_and_bad_size(tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SceneError, match="no frames"):
+        read_scannet(tmp_path / "empty")
+    with pytest.raises(SceneError, match="HxW"):
+        parse_size("240by320")
+    assert parse_size("240x320") == (240, 320)
