@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import plane_scene
 
 from re0.cli import main
 from re0.masks.providers import (
@@ -19,7 +20,6 @@ from re0.masks.providers import (
 from re0.pipeline import SegmentConfig, segment
 from re0.scene.scannet import ReadConfig, read_scannet
 from re0.scene.types import SceneError
-from scenes import plane_scene
 
 
 def test_oracle_on_plane_splits_at_the_mask_border(tmp_path: Path) -> None:

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from scenes import plane_scene
 
 from re0.scene.scannet import ReadConfig, parse_size, read_scannet
 from re0.scene.types import Intrinsics, SceneError
-from scenes import plane_scene
 
 
 def test_reads_and_resizes_to_processing_size(tmp_path: Path) -> None:
