@@ -47,16 +47,42 @@ def test_projection_uses_inverse_pose() -> None:
     assert p.pixel.tolist() == [[40, 50]]
 
 
-def test_align_adopts_majority_and_makes_new_ids() -> None:
+PAPER = AlignConfig(min_labelled=-1.0, exclusive=False)
+
+
+def test_align_paper_rule_adopts_majority_and_makes_new_ids() -> None:
     running = np.array([5, 5, 5, 0, 7, 7, 0, 0, 0, 3], np.int32)
     masks = np.array([1, 1, 1, 1, 2, 2, 2, 2, 0, 4], np.int32)
-    out, nxt = align(running, masks, next_id=8)
+    out, nxt = align(running, masks, next_id=8, config=PAPER)
     # mask 1: label 5 covers 3/4 > .5 -> 5; mask 2: 7 covers 2/4, not > .5 -> new id 8;
     # mask 4: label 3 covers 1/1 -> 3; background stays 0.
     assert out.tolist() == [5, 5, 5, 5, 8, 8, 8, 8, 0, 3]
     assert nxt == 9
-    out, nxt = align(running, masks, next_id=8, config=AlignConfig(k_align=0.49))
+    cfg = AlignConfig(k_align=0.49, min_labelled=-1.0, exclusive=False)
+    out, nxt = align(running, masks, next_id=8, config=cfg)
     assert out[4:8].tolist() == [7, 7, 7, 7] and nxt == 8
+    # Alg. 1 lets two masks of one frame adopt the same label.
+    out, _ = align(np.array([5, 5, 5, 5]), np.array([1, 1, 2, 2]), 9, PAPER)
+    assert out.tolist() == [5, 5, 5, 5]
+
+
+def test_align_re0_majority_over_labelled_points() -> None:
+    # Mask 2 holds 2 points of label 7 and 2 new ones: 7 is the whole labelled part
+    # (2/2 > .5) and labelled points are 50 % >= 20 % of the mask: extend 7.
+    running = np.array([5, 5, 5, 0, 7, 7, 0, 0, 0, 3], np.int32)
+    masks = np.array([1, 1, 1, 1, 2, 2, 2, 2, 0, 4], np.int32)
+    out, nxt = align(running, masks, next_id=8)
+    assert out.tolist() == [5, 5, 5, 5, 7, 7, 7, 7, 0, 3] and nxt == 8
+    # A mask over two labels with no majority: labelled points cast no vote, the new
+    # point starts an instance (never one fresh id across two objects).
+    out, nxt = align(np.array([5, 5, 6, 6, 0]), np.array([1, 1, 1, 1, 1]), 9)
+    assert out.tolist() == [0, 0, 0, 0, 9] and nxt == 10
+
+
+def test_align_re0_exclusive_label_per_frame() -> None:
+    # Both masks would adopt 5; the one holding more of its points keeps it.
+    out, nxt = align(np.array([5, 5, 5, 5, 5]), np.array([1, 1, 2, 2, 2]), 9)
+    assert out.tolist() == [9, 9, 5, 5, 5] and nxt == 10
 
 
 def test_align_first_frame_all_new_in_mask_order() -> None:
@@ -68,12 +94,12 @@ def test_align_first_frame_all_new_in_mask_order() -> None:
 def test_votes_most_frequent() -> None:
     v = VoteTable(4)
     v.add(np.array([0, 1, 2]), np.array([1, 1, 2]))
-    v.add(np.array([0, 1]), np.array([2, 2]))  # point 0: {1:1, 2:1} tie -> first to 1 (1)
-    assert v.labels.tolist() == [1, 1, 2, 0]
-    v.add(np.array([0, 3]), np.array([2, 0]))  # label 0 casts no vote
+    v.add(np.array([0, 1]), np.array([2, 1]))  # point 0: {1:1, 2:1} tie -> latest (2)
     assert v.labels.tolist() == [2, 1, 2, 0]
+    v.add(np.array([0, 3]), np.array([1, 0]))  # label 0 casts no vote; 0: {1:2, 2:1}
+    assert v.labels.tolist() == [1, 1, 2, 0]
     v.add(np.array([0]), np.array([3]))
-    assert v.labels[0] == 2 and v.n_entries == 6
+    assert v.labels[0] == 1 and v.n_entries == 5
 
 
 def test_votes_match_a_dense_count_through_table_growth() -> None:
@@ -127,7 +153,8 @@ def test_merge_consensus_needs_majority_of_views() -> None:
     assert merge_instances(labels, [together, *apart], paper)[0].tolist() == [1, 1, 1, 1]
     cons = MergeConfig(min_support_ratio=0.5)
     assert merge_instances(labels, [together, *apart], cons)[0].tolist() == [1, 1, 2, 2]
-    assert merge_instances(labels, [together, together, apart[0]], cons)[0].tolist() == [1] * 4
+    twice = [together, _obs(3, [0, 1, 2, 3], [4, 4, 4, 4]), apart[0]]
+    assert merge_instances(labels, twice, cons)[0].tolist() == [1] * 4
 
 
 def test_merge_respects_kproj_and_kmask() -> None:
@@ -164,3 +191,22 @@ def test_filter_and_relabel() -> None:
     new, old = relabel(kept, score)
     assert new.tolist() == [2, 2, 2, 1, 1, 0, 0]
     assert old.tolist() == [9, 4]
+
+
+def test_fill_unassigned_within_radius() -> None:
+    from re0.lift.filter import fill_unassigned
+
+    pts = np.array([[0, 0, 0], [0.03, 0, 0], [1, 0, 0], [1.2, 0, 0]], np.float32)
+    lab = np.array([4, 0, 7, 0], np.int32)
+    assert fill_unassigned(pts, lab, 0.05).tolist() == [4, 4, 7, 0]
+    assert fill_unassigned(pts, lab, 0.0).tolist() == [4, 0, 7, 0]
+
+
+def test_mutual_best_merges_a_matching_per_iteration() -> None:
+    from re0.lift.merge import _mutual_best
+
+    # 0-1 scores .9, 1-2 scores .8, 2-3 scores .7: 1's best is 0 and 0's best is 1;
+    # 2's best is 1 (taken), 3's best is 2, 2's best is 1: only 0-1 is mutual.
+    a, b = np.array([0, 1, 2]), np.array([1, 2, 3])
+    keep = _mutual_best(a, b, np.array([0.9, 0.8, 0.7]), np.array([3, 3, 3]))
+    assert keep.tolist() == [True, False, False]

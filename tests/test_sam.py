@@ -113,7 +113,9 @@ def _frame(idx: int) -> Frame:
     path = SCENE / "color" / f"{idx}.jpg"
     if not path.is_file():
         pytest.skip(f"test frame {path} not present")
-    color = np.asarray(Image.open(path).convert("RGB").resize((320, 240), Image.Resampling.BILINEAR))
+    color = np.asarray(
+        Image.open(path).convert("RGB").resize((320, 240), Image.Resampling.BILINEAR)
+    )
     intr = Intrinsics(287.0, 289.0, 161.0, 119.0, 320, 240)
     return Frame(idx, color, np.ones((240, 320), np.float32), np.eye(4), intr, path)
 
@@ -144,8 +146,16 @@ def test_window_decoder_matches_stock_decoder() -> None:
         "has_mask_input": np.zeros(1, np.float32),
     }
     stock = ort.InferenceSession(str(dec_path), providers=["CPUExecutionProvider"])
-    ref = dict(zip(["masks", "iou", "low"], stock.run(None, {**common, "orig_im_size": np.array([1024.0, 1024.0], np.float32)}), strict=True))
-    edited = ort.InferenceSession(sam.build_window_decoder(dec_path.read_bytes()), providers=["CPUExecutionProvider"])
+    ref = dict(
+        zip(
+            ["masks", "iou", "low"],
+            stock.run(None, {**common, "orig_im_size": np.array([1024.0, 1024.0], np.float32)}),
+            strict=True,
+        )
+    )
+    edited = ort.InferenceSession(
+        sam.build_window_decoder(dec_path.read_bytes()), providers=["CPUExecutionProvider"]
+    )
     full = sam.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0)
     masks, iou = edited.run(["all_masks", "all_iou"], {**common, "pe_grid": sam.pe_grid(full)})
     assert masks.shape == (1, 4, 256, 256) and iou.shape == (1, 4)
@@ -153,14 +163,23 @@ def test_window_decoder_matches_stock_decoder() -> None:
     np.testing.assert_allclose(iou[0, k], ref["iou"][0, 0], rtol=1e-5)
     np.testing.assert_allclose(masks[0, k], ref["low"][0, 0], atol=1e-4)
     # Prompt batches: two copies give the same answer twice.
-    m2, i2 = edited.run(["all_masks", "all_iou"], {**common, "point_coords": np.repeat(pts, 2, 0), "point_labels": np.repeat(lbl, 2, 0), "pe_grid": sam.pe_grid(full)})
+    m2, i2 = edited.run(
+        ["all_masks", "all_iou"],
+        {
+            **common,
+            "point_coords": np.repeat(pts, 2, 0),
+            "point_labels": np.repeat(lbl, 2, 0),
+            "pe_grid": sam.pe_grid(full),
+        },
+    )
     np.testing.assert_allclose(i2[1], iou[0], rtol=1e-5)
 
 
 def test_real_frames_give_label_images(provider: sam.SamProvider) -> None:
     frames = [_frame(i) for i in (0, 30, 60, 100)]
     out = provider.predict_batch(frames)
-    assert provider.stats.encoder_runs == 1  # four frames, one encoder input
+    assert provider.frames_per_encoder == 6
+    assert provider.stats.encoder_runs == 1  # four frames share one encoder input
     assert len(out) == 4
     for lab in out:
         assert lab.shape == (240, 320) and lab.dtype == np.int32

@@ -15,7 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from re0.lift.align import AlignConfig, align
-from re0.lift.filter import FilterConfig, filter_small, relabel
+from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel
 from re0.lift.merge import (
     FrameObservation,
     MergeConfig,
@@ -52,6 +52,11 @@ class SegmentConfig:
         if self.method == "paper":
             self.merge.min_support_ratio = 0.0
             self.merge.min_support = 1
+            self.align.exclusive = False
+            self.align.min_labelled = -1.0
+            self.align.k_cover = 0.0
+            self.align.passes = 1
+            self.filter.fill_radius = 0.0
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -116,6 +121,28 @@ def _predict(provider: MaskProvider, frames: list[Frame]) -> list[np.ndarray]:
     return [provider(f) for f in frames]
 
 
+def realign(
+    start: np.ndarray, observations: list[FrameObservation], next_id: int, cfg: AlignConfig
+) -> tuple[VoteTable, int]:
+    """Another alignment pass over the stored observations, starting from a finished
+    labelling: every frame now meets a state that already knows the whole scene, so
+    what the first frames got wrong (two objects first seen under one mask) is outvoted.
+    Needs no frame decoding and no projection."""
+    votes = VoteTable(start.shape[0])
+    votes.labels[:] = start
+    for o in observations:
+        aligned, next_id = align(votes.labels[o.index], o.mask, next_id, cfg)
+        votes.add(o.index, aligned)
+    return votes, next_id
+
+
+def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame, np.ndarray]]:
+    """Frames with their label images, in chunks the provider prefers."""
+    size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
+    for batch in _batches(scene.frames(), size):
+        yield from zip(batch, _predict(provider, batch), strict=True)
+
+
 def segment(
     scene: Scene,
     provider: MaskProvider,
@@ -129,7 +156,7 @@ def segment(
     scene : Scene
     provider : MaskProvider
         2D masks per frame. Providers with ``predict_batch`` get frames in chunks of
-        ``provider.batch_size``.
+        ``provider.frames_per_encoder`` (several frames share one encoder run).
     config : SegmentConfig
     progress : bool or None
         Show a progress bar (None: only on a terminal).
@@ -140,7 +167,7 @@ def segment(
     votes = VoteTable(scene.n_points)
     next_id = 1
     observations: list[FrameObservation] = []
-    batch_size = int(getattr(provider, "batch_size", 1))
+    batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
     bar = tqdm(
         total=len(scene.frame_ids),
         desc=f"{scene.name}: frames",
@@ -175,6 +202,11 @@ def segment(
     bar.close()
 
     t0 = time.perf_counter()
+    for _ in range(cfg.align.passes - 1):
+        votes, next_id = realign(votes.labels, observations, next_id, cfg.align)
+    seconds["align"] += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     before = votes.labels
     n_before = int(np.unique(before[before > 0]).size)
     merged, iters = merge_instances(before, observations, cfg.merge)
@@ -182,6 +214,7 @@ def segment(
 
     t0 = time.perf_counter()
     kept = filter_small(merged, cfg.filter.min_points)
+    kept = fill_unassigned(points, kept, cfg.filter.fill_radius)
     tab = frame_table(kept, observations)
     raw_scores = instance_scores(tab, cfg.merge.k_proj)
     score_by_label = np.zeros(int(kept.max(initial=0)) + 1)

@@ -20,6 +20,29 @@ class AlignConfig:
     covers more than this share of the mask's points (the paper leaves it unnamed;
     its code uses 0.5). Otherwise the mask becomes a new instance."""
 
+    min_labelled: float = 0.2
+    """re0: the majority is taken over the mask's *labelled* points only, provided they
+    are at least this share of the mask, so a surface seen with more new area than old
+    (a floor from a new viewpoint) extends its instance instead of starting a fragment.
+    Negative = Alg. 1 as written: unlabelled points count in the denominator."""
+
+    k_cover: float = 0.0
+    """re0: a mask adopts a label only when it also holds at least this share of that
+    label's points seen on masks in this frame (an IoU-like, two-sided test). A mask
+    holding a small part of a large label is a separate object that an earlier,
+    under-segmented mask joined to it: it starts a new instance. 0 = off (the paper)."""
+
+    passes: int = 1
+    """Alignment passes over the frames; passes after the first reuse the stored sparse
+    projections and start from the previous pass's labels. On noisy oracle masks it helped
+    some noise draws and hurt others (docs/quality.md), so the default is 1, as the paper."""
+
+    exclusive: bool = True
+    """One label per frame: when several masks of a frame would adopt the same label,
+    only the one holding most of its points does; the others start new instances. Masks
+    of one frame are distinct objects, so a label two of them claim is an earlier
+    under-segmentation that Alg. 1 alone would never undo (re0; the paper: False)."""
+
 
 def align(
     running: np.ndarray, masks: np.ndarray, next_id: int, config: AlignConfig | None = None
@@ -71,9 +94,33 @@ def align(
         win = order[last]
         best_label[km[win]] = keys[win] % span
         best_count[km[win]] = counts[win]
-    adopt = best_count > cfg.k_align * size
+    ambiguous = np.zeros(k, dtype=bool)
+    if cfg.min_labelled >= 0:
+        labelled = np.bincount(m[has], minlength=k)
+        known = (labelled >= cfg.min_labelled * size) & (labelled > 0)
+        adopt = known & (best_count > cfg.k_align * labelled)
+        if cfg.k_cover > 0:
+            seen = np.bincount(prev[has], minlength=int(prev.max()) + 1)
+            adopt &= best_count >= cfg.k_cover * seen[best_label]
+        # A mask over several existing instances with none dominant: this frame cannot
+        # tell a merge (left to the merge module, which sees the mask) from an
+        # under-segmentation, so its labelled points cast no vote and only its new
+        # surface starts an instance -- never one fresh id across two objects.
+        ambiguous = known & ~adopt
+    else:
+        adopt = best_count > cfg.k_align * size
+    if cfg.exclusive and adopt.sum() > 1:
+        cand = np.flatnonzero(adopt)
+        # Per claimed label, the claimant with the largest count wins (ties: lower mask).
+        order = cand[np.lexsort((cand, -best_count[cand], best_label[cand]))]
+        lab = best_label[order]
+        first = np.r_[True, lab[1:] != lab[:-1]]
+        adopt[order[~first]] = False
     new = ~adopt
     label = best_label.copy()
     label[new] = next_id + np.arange(int(new.sum()))
-    aligned[fg] = label[m].astype(np.int32)
+    out = label[m]
+    if ambiguous.any():
+        out[ambiguous[m] & has] = 0
+    aligned[fg] = out.astype(np.int32)
     return aligned, next_id + int(new.sum())

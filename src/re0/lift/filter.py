@@ -14,6 +14,11 @@ class FilterConfig:
     min_points: int = 50
     """Drop instances with fewer points (the evaluation ignores those under 100)."""
 
+    fill_radius: float = 0.05
+    """re0: points no frame labelled (eroded mask borders, thin parts, dropped masks)
+    take the label of the nearest labelled point within this many metres. 0 = off (the
+    paper leaves them unassigned)."""
+
 
 def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
     """Set labels of instances with fewer than ``min_points`` points to 0. (N,) int32."""
@@ -52,3 +57,31 @@ def relabel(
     newid = np.zeros(len(ids), np.int32)
     newid[order] = np.arange(1, order.size + 1, dtype=np.int32)
     return newid[inv].astype(np.int32), ids[order].astype(np.int64)
+
+
+def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np.ndarray:
+    """Give unlabelled points the label of their nearest labelled point within ``radius``.
+
+    Parameters
+    ----------
+    points : (N, 3) float32
+    labels : (N,) int32, 0 = none
+    radius : float, metres
+
+    Returns
+    -------
+    (N,) int32
+    """
+    from scipy.spatial import cKDTree
+
+    out = labels.copy()
+    has = labels > 0
+    if radius <= 0 or has.all() or not has.any():
+        return out
+    tree = cKDTree(points[has])
+    dist, idx = tree.query(points[~has], k=1, distance_upper_bound=radius)
+    found = np.isfinite(dist)
+    src = np.flatnonzero(has)
+    miss = np.flatnonzero(~has)
+    out[miss[found]] = labels[src[idx[found]]]
+    return out

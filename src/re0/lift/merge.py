@@ -36,13 +36,23 @@ class MergeConfig:
     (Eq. 4-5, paper: 0.6)."""
 
     min_support_ratio: float = 0.5
-    """Merge two instances only when, among the frames where both are valid and clean,
-    at least this share show them on the same mask. 0 = any single frame (the paper)."""
+    """Merge two instances only when the frames showing them on one mask (both valid and
+    clean) are more than this share of those frames plus the frames showing them apart
+    (see ``k_seen``). 0 = any single frame is enough (the paper)."""
 
     min_support: int = 1
     """...and at least this many such frames."""
 
-    max_iters: int = 20
+    k_seen: float = 0.1
+    """For the consensus count, a frame shows two instances apart when both have more
+    than this share of their points visible and their best masks differ."""
+
+    mutual_best: bool = True
+    """Merge per iteration only pairs that are each other's best partner, then recount:
+    statistics of the growing unions decide the next merges, instead of a transitive
+    closure over many weak pairwise links (re0; the paper merges every qualifying pair)."""
+
+    max_iters: int = 200
     """Iterations of merge-and-recount; stops earlier when nothing merges."""
 
     enabled: bool = True
@@ -210,10 +220,35 @@ def frame_table(labels: np.ndarray, obs: list[FrameObservation]) -> InstanceFram
     return _table(t, np.arange(len(ids)), n_points, ids)
 
 
+def _frames_apart(
+    tab: InstanceFrameTable, cfg: MergeConfig, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
+    """For pairs (a, b): frames where both are seen (visible share > ``k_seen``) and their
+    best masks differ: the views that show them apart. Small fragments are rarely
+    *valid* together, so counting only valid frames would leave one noisy frame as the
+    whole evidence."""
+    n_r = len(tab.n_points)
+    seen = (tab.alpha > cfg.k_seen) & (tab.best_mask > 0)
+    f, r, j = tab.frame[seen], tab.inst[seen], tab.best_mask[seen]
+    ones = np.ones(f.size, np.int32)
+    n_f = int(f.max(initial=0)) + 1
+    w = sparse.csr_matrix((ones, (f, r)), shape=(n_f, n_r))
+    both = np.asarray((w.T @ w).tocsr()[a, b]).ravel()
+    span_j = int(j.max(initial=0)) + 1
+    _, group = np.unique(f * span_j + j, return_inverse=True)
+    g = sparse.csr_matrix((ones, (group, r)), shape=(int(group.max(initial=0)) + 1, n_r))
+    same = np.asarray((g.T @ g).tocsr()[a, b]).ravel()
+    return both - same
+
+
 def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray, np.ndarray]:
     """Pairs of merged-instance ids that the rule says to merge."""
     n_r = len(tab.n_points)
-    clean = (tab.alpha > cfg.k_proj) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
+    # With view consensus the evidence against a merge is counted too, so a smaller
+    # visible share (k_seen) may count as evidence for it: fragments of a floor or a
+    # wall are rarely 40 % visible in the same frame.
+    k_valid = cfg.k_proj if cfg.min_support_ratio <= 0 else min(cfg.k_proj, cfg.k_seen)
+    clean = (tab.alpha > k_valid) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
     f, r, j = tab.frame[clean], tab.inst[clean], tab.best_mask[clean]
     if f.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
@@ -226,15 +261,30 @@ def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray,
     a, b, s = support.row[off], support.col[off], support.data[off]
     if a.size == 0:
         return a.astype(np.int64), b.astype(np.int64)
+    keep = s >= cfg.min_support
     if cfg.min_support_ratio > 0:
-        _, frame_c = np.unique(f, return_inverse=True)
-        v = sparse.csr_matrix((ones, (frame_c, r)), shape=(int(frame_c.max()) + 1, n_r))
-        covis = (v.T @ v).tocsr()
-        denom = np.asarray(covis[a, b]).ravel()
-        keep = (s >= cfg.min_support) & (s >= cfg.min_support_ratio * denom)
-    else:
-        keep = s >= cfg.min_support
+        apart = _frames_apart(tab, cfg, a, b)
+        keep &= s > cfg.min_support_ratio * (s + apart)
+        if cfg.mutual_best:
+            a, b, s, apart = a[keep], b[keep], s[keep], apart[keep]
+            keep = _mutual_best(a, b, s / (s + apart), s)
     return a[keep].astype(np.int64), b[keep].astype(np.int64)
+
+
+def _mutual_best(a: np.ndarray, b: np.ndarray, score: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Pairs where each instance is the other's best-scoring partner (ties: more support,
+    then the lower id): a matching, so one iteration never chains A-B-C."""
+    if a.size == 0:
+        return np.zeros(0, dtype=bool)
+    node = np.concatenate([a, b])
+    other = np.concatenate([b, a])
+    sc = np.concatenate([score, score])
+    sup = np.concatenate([s, s])
+    order = np.lexsort((other, -sup, -sc, node))
+    first = np.r_[True, node[order][1:] != node[order][:-1]]
+    best_arr = np.full(int(max(a.max(initial=0), b.max(initial=0))) + 1, -1, np.int64)
+    best_arr[node[order][first]] = other[order][first]
+    return (best_arr[a] == b) & (best_arr[b] == a)
 
 
 def merge_instances(

@@ -77,8 +77,9 @@ class HashCounter:
 class VoteTable:
     """Per-point label votes; ``labels`` is the running S_final (most voted label).
 
-    Ties keep the label that reached the top count first, so the running label changes
-    only when another label strictly overtakes it.
+    Ties go to the label voted for last: a point that an earlier, under-segmented mask
+    gave a neighbour's label moves to its own label as soon as that label catches up,
+    after which Alg. 1 finds it there.
     """
 
     def __init__(self, n_points: int) -> None:
@@ -103,6 +104,6 @@ class VoteTable:
             return
         keys = (index.astype(np.uint64) << np.uint64(32)) | label.astype(np.uint64)
         counts = self.table.increment(keys)
-        better = counts > self.best[index]
+        better = counts >= self.best[index]
         self.best[index[better]] = counts[better]
         self.labels[index[better]] = label[better]

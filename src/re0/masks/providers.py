@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
 
 from re0.masks.base import MaskProvider
+from re0.masks.cache import read_label_png, write_label_png
 from re0.scene.types import Frame, Scene, SceneError
 
 
@@ -26,33 +29,6 @@ def resize_labels(labels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     rows = ((np.arange(h) + 0.5) * labels.shape[0] / h).astype(np.int64)
     cols = ((np.arange(w) + 0.5) * labels.shape[1] / w).astype(np.int64)
     return labels[rows[:, None], cols[None, :]]
-
-
-def read_label_png(path: Path) -> np.ndarray:
-    """Read a uint8/uint16 label PNG as an (H, W) int32 array (0 = background)."""
-    try:
-        with Image.open(path) as im:
-            im.load()
-            arr = np.asarray(im)
-    except FileNotFoundError as err:
-        raise SceneError(f"{path}: mask image missing") from err
-    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
-        raise SceneError(f"{path}: corrupt or unreadable mask image ({err})") from err
-    if arr.ndim == 3:
-        raise SceneError(f"{path}: mask images must be single-channel label images")
-    if arr.dtype.kind not in "ui":
-        raise SceneError(f"{path}: mask image must hold integer ids, got {arr.dtype}")
-    return arr.astype(np.int32)
-
-
-def write_label_png(path: Path, labels: np.ndarray) -> None:
-    """Write a label image as uint8 PNG when ids fit, else uint16 (atomically)."""
-    if labels.max(initial=0) >= 65536 or labels.min(initial=0) < 0:
-        raise ValueError("label ids must lie in 0..65535 for PNG")
-    dtype = np.uint8 if labels.max(initial=0) < 256 else np.uint16
-    tmp = path.with_name(f".{path.name}.tmp")
-    Image.fromarray(labels.astype(dtype)).save(tmp, format="PNG")
-    tmp.replace(path)
 
 
 def _key(name: str, cfg: object) -> str:
@@ -111,7 +87,7 @@ class NoiseConfig:
     """Probability that a mask is split in two across its major axis."""
 
     p_merge: float = 0.10
-    """Probability that a mask is merged with one of its touching neighbours."""
+    """Probability that a mask is merged with one (random) touching neighbour."""
 
     p_drop: float = 0.10
     """Probability that a mask is dropped (becomes background)."""
@@ -149,14 +125,26 @@ def perturb_labels(labels: np.ndarray, rng: np.random.Generator, cfg: NoiseConfi
     labels = labels.astype(np.int64)
     n = int(labels.max(initial=0)) + 1
     ids = np.arange(n)
-    # Merge: each chosen mask adopts the id of one touching neighbour.
+    # Merge: each chosen mask joins one of its touching neighbours (picked at random), so
+    # the rate is per mask, not per contact: a floor touching twenty objects is not
+    # merged in every frame.
     remap = ids.copy()
     pairs = _neighbour_pairs(labels)
     if len(pairs):
-        chosen = rng.random(len(pairs)) < cfg.p_merge
-        # Resolve chains by always mapping to the smaller id of the pair.
-        for a, b in pairs[chosen]:
-            remap[remap == remap[b]] = remap[a]
+        both = np.concatenate([pairs, pairs[:, ::-1]])  # (mask, neighbour), both ways
+        key = rng.random(len(both))
+        order = np.lexsort((key, both[:, 0]))
+        first = np.r_[True, both[order][1:, 0] != both[order][:-1, 0]]
+        pick = both[order][first]  # one random neighbour per mask
+        pick = pick[rng.random(len(pick)) < cfg.p_merge]
+        graph = sparse.coo_matrix(
+            (np.ones(len(pick), np.int8), (pick[:, 0], pick[:, 1])), shape=(n, n)
+        )
+        _, comp = connected_components(graph, directed=False)
+        # Each merged group takes its smallest id.
+        comp_min = np.full(int(comp.max()) + 1, n, np.int64)
+        np.minimum.at(comp_min, comp, ids)
+        remap = comp_min[comp]
     drop = rng.random(n) < cfg.p_drop
     remap[drop] = 0
     remap[0] = 0
@@ -236,9 +224,12 @@ class ClassicalProvider:
         img = np.concatenate(
             [frame.color.astype(np.float32), (frame.depth * c.depth_weight)[..., None]], axis=2
         )
-        seg = felzenszwalb(
-            img, scale=c.scale, sigma=c.sigma, min_size=c.min_size, channel_axis=-1
-        ).astype(np.int32)
+        with warnings.catch_warnings():
+            # skimage warns about 4 channels; colour + depth is exactly what we mean.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            seg = felzenszwalb(
+                img, scale=c.scale, sigma=c.sigma, min_size=c.min_size, channel_axis=-1
+            ).astype(np.int32)
         seg += 1
         seg[frame.depth <= 0] = 0  # no depth: nothing to lift, keep it out of the masks
         return seg
@@ -246,6 +237,8 @@ class ClassicalProvider:
     def cache_key(self) -> str:
         return _key(self.name, self.config)
 
+
+__all__ = ["read_label_png", "write_label_png"]
 
 PROVIDERS = ("oracle", "oracle-noisy", "classical", "sam", "precomputed:DIR")
 
@@ -261,7 +254,7 @@ def make_provider(spec: str, scene: Scene, noise_seed: int = 0) -> MaskProvider:
     if spec == "classical":
         return ClassicalProvider()
     if spec == "sam":
-        from re0.masks.sam import make_sam_provider  # type: ignore[attr-defined,import-not-found,unused-ignore]
+        from re0.masks.sam import make_sam_provider
 
-        return make_sam_provider()  # type: ignore[no-any-return,unused-ignore]
+        return make_sam_provider()
     raise SceneError(f"--masks {spec!r}: unknown provider (choose from {', '.join(PROVIDERS)})")

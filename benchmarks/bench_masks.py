@@ -1,0 +1,156 @@
+"""Benchmark of the ``sam`` mask provider: seconds per frame, masks per frame, a contact sheet.
+
+Reads ``color/N.jpg`` of a ScanNet-layout scan (default ../shared/data/scene0378_00) at a
+frame step (default 10), resizes to the processing size (default 240 x 320, bilinear),
+runs :class:`re0.masks.sam.SamProvider` on chunks of ``frames_per_encoder`` frames and
+prints mean and worst seconds per frame (the chunk's time shared by its frames) and masks
+per frame. Writes a contact sheet PNG (frame | coloured masks) outside the repository.
+
+Usage::
+
+    python benchmarks/bench_masks.py [--scene DIR] [--step 10] [--size 240x320]
+        [--out /tmp/re0_bench/masks_contact.png] [--set field=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from re0.masks.sam import SamConfig, SamProvider  # noqa: E402
+from re0.scene.types import Frame, Intrinsics  # noqa: E402
+
+
+def load_frames(scene: Path, step: int, size: tuple[int, int]) -> list[Frame]:
+    """Colour frames of a scan at ``size`` (H, W); depth/pose are placeholders."""
+    ids = sorted(int(p.stem) for p in (scene / "color").glob("*.jpg"))[::step]
+    h, w = size
+    intr = Intrinsics(1.0, 1.0, w / 2, h / 2, w, h)
+    frames = []
+    for i in ids:
+        img = Image.open(scene / "color" / f"{i}.jpg").convert("RGB")
+        color = np.asarray(img.resize((w, h), Image.Resampling.BILINEAR))
+        frames.append(
+            Frame(
+                i,
+                color,
+                np.zeros((h, w), np.float32),
+                np.eye(4),
+                intr,
+                scene / "color" / f"{i}.jpg",
+            )
+        )
+    return frames
+
+
+def colorize(labels: np.ndarray, color: np.ndarray) -> np.ndarray:
+    """Blend random label colours over the frame, with dark boundaries between labels."""
+    rng = np.random.default_rng(0)
+    lut = rng.integers(40, 255, size=(int(labels.max()) + 1, 3)).astype(np.float32)
+    lut[0] = 0
+    over = lut[labels]
+    alpha = np.where(labels[..., None] > 0, 0.6, 0.0)
+    out = color.astype(np.float32) * (1 - alpha) + over * alpha
+    edge = np.zeros(labels.shape, bool)
+    edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
+    edge[1:, :] |= labels[1:, :] != labels[:-1, :]
+    out[edge] = 0
+    return out.astype(np.uint8)
+
+
+def contact_sheet(frames: list[Frame], labels: list[np.ndarray], path: Path, cols: int = 4) -> None:
+    """Write frame | masks pairs in a grid, with frame id and mask count."""
+    h, w = frames[0].color.shape[:2]
+    rows = (len(frames) + cols - 1) // cols
+    sheet = Image.new("RGB", (cols * 2 * w + (cols - 1) * 8, rows * (h + 16)), "white")
+    draw = ImageDraw.Draw(sheet)
+    for k, (f, lab) in enumerate(zip(frames, labels, strict=True)):
+        r, c = divmod(k, cols)
+        x, y = c * (2 * w + 8), r * (h + 16)
+        sheet.paste(Image.fromarray(f.color), (x, y + 14))
+        sheet.paste(Image.fromarray(colorize(lab, f.color)), (x + w, y + 14))
+        n = len(np.unique(lab[lab > 0]))
+        draw.text((x + 2, y + 1), f"frame {f.index}: {n} masks", fill="black")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(path)
+
+
+def parse_set(items: list[str]) -> dict[str, object]:
+    """``field=value`` overrides for SamConfig (values parsed as Python literals)."""
+    import ast
+
+    out: dict[str, object] = {}
+    for it in items:
+        k, v = it.split("=", 1)
+        try:
+            out[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            out[k] = v
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", type=Path, default=ROOT.parent / "shared/data/scene0378_00")
+    ap.add_argument("--step", type=int, default=10)
+    ap.add_argument("--size", default="240x320", help="HxW processing size")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/re0_bench/masks_contact.png"))
+    ap.add_argument("--limit", type=int, default=0, help="only the first N frames (0 = all)")
+    ap.add_argument("--set", nargs="*", default=[], help="SamConfig overrides field=value")
+    args = ap.parse_args(argv)
+    h, w = (int(v) for v in args.size.lower().split("x"))
+    frames = load_frames(args.scene, args.step, (h, w))
+    if args.limit:
+        frames = frames[: args.limit]
+    cfg = dataclasses.replace(SamConfig(), **parse_set(args.set))  # type: ignore[arg-type]
+    prov = SamProvider(cfg)
+    k = prov.frames_per_encoder
+    prov.predict_batch(frames[:k])  # warm-up: ORT allocates buffers on the first run
+    per_frame: list[float] = []
+    labels: list[np.ndarray] = []
+    tot = {"enc": 0.0, "dec": 0.0, "post": 0.0, "prompts": 0.0}
+    # CPU time of this process / threads: what wall time would be on 2 idle cores; it
+    # stays honest when other jobs share the machine (wall time then inflates).
+    cpu0 = time.process_time()
+    for s in range(0, len(frames), k):
+        chunk = frames[s : s + k]
+        t0 = time.perf_counter()
+        labels += prov.predict_batch(chunk)
+        dt = time.perf_counter() - t0
+        per_frame += [dt / len(chunk)] * len(chunk)
+        st = prov.stats
+        tot["enc"] += st.encoder_s
+        tot["dec"] += st.decoder_s
+        tot["post"] += st.post_s
+        tot["prompts"] += st.prompts
+    cpu_per_frame = (time.process_time() - cpu0) / len(frames) / cfg.threads
+    n = len(frames)
+    counts = [len(np.unique(lab[lab > 0])) for lab in labels]
+    print(f"scene {args.scene.name}, {n} frames (step {args.step}) at {h}x{w}, {k} frames/encoder")
+    print(f"config: {cfg}")
+    print(f"{'metric':<28}{'value':>10}")
+    print(f"{'mean s/frame':<28}{np.mean(per_frame):>10.3f}")
+    print(f"{'worst s/frame':<28}{np.max(per_frame):>10.3f}")
+    print(f"{'cpu s/frame / threads':<28}{cpu_per_frame:>10.3f}")
+    print(f"{'encoder s/frame':<28}{tot['enc'] / n:>10.3f}")
+    print(f"{'decoder s/frame':<28}{tot['dec'] / n:>10.3f}")
+    print(f"{'post-processing s/frame':<28}{tot['post'] / n:>10.3f}")
+    print(f"{'prompts/frame':<28}{tot['prompts'] / n:>10.1f}")
+    print(f"{'masks/frame (mean)':<28}{np.mean(counts):>10.1f}")
+    print(f"{'masks/frame (min-max)':<28}{f'{min(counts)}-{max(counts)}':>10}")
+    contact_sheet(frames, labels, args.out)
+    print(f"contact sheet: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

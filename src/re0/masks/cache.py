@@ -1,0 +1,203 @@
+"""On-disk mask cache and the label-PNG format shared with ``precomputed:DIR``.
+
+A cache entry is one label PNG, named by a key over
+
+- the provider's :meth:`cache_key` (for ``sam``: the hash of the ONNX files plus every
+  config field), and
+- the frame's content: the sha256 of its colour bytes at the processing resolution
+  (with the shape), so the same image at another ``--size`` is another entry.
+
+So rerunning segmentation (or changing 3D settings) never recomputes masks, while any
+change to the model, the provider config or the frame invalidates exactly its entries.
+Writes are atomic (temporary file + :func:`os.replace`), and reads are validated: an
+entry that fails to decode or has the wrong shape is recomputed and rewritten.
+
+Label PNGs: uint16 (``I;16``) label images, 0 = background; uint8 when every id is
+below 256. :func:`read_label_png` reads either back as int32.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from re0.masks.base import MaskProvider
+from re0.scene.types import Frame, SceneError
+
+
+def default_cache_dir() -> Path:
+    """``$RE0_CACHE_DIR`` or ``~/.cache/re0/masks``."""
+    env = os.environ.get("RE0_CACHE_DIR")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "re0" / "masks"
+
+
+def write_label_png(path: str | os.PathLike[str], labels: np.ndarray) -> None:
+    """Write an ``(H, W)`` label image as a PNG, atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination; parent folders are created.
+    labels : (H, W) integer array
+        Ids in 0..65535 (0 = background).
+
+    Raises
+    ------
+    SceneError
+        If ids are negative or above 65535 (not representable in a 16-bit PNG).
+    """
+    lab = np.asarray(labels)
+    if lab.ndim != 2:
+        raise SceneError(f"label image for {path} must be 2-D, got shape {lab.shape}")
+    lo, hi = (int(lab.min()), int(lab.max())) if lab.size else (0, 0)
+    if lo < 0 or hi > 65535:
+        raise SceneError(f"label ids {lo}..{hi} for {path} do not fit a 16-bit PNG")
+    img = (
+        Image.fromarray(lab.astype(np.uint8))
+        if hi < 256
+        else Image.fromarray(lab.astype(np.uint16))
+    )
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=dest.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            img.save(f, format="PNG")
+        # Readers never see a partial file: the rename is atomic on one filesystem.
+        os.replace(tmp, dest)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_label_png(path: str | os.PathLike[str]) -> np.ndarray:
+    """Read a label PNG (8- or 16-bit greyscale) as an ``(H, W)`` int32 array.
+
+    Raises
+    ------
+    SceneError
+        If the file is missing, truncated, or not a single-channel image.
+    """
+    try:
+        with Image.open(path) as img:
+            img.load()
+            arr = np.asarray(img)
+    except (OSError, ValueError, SyntaxError) as e:
+        raise SceneError(f"cannot read label image {path}: {e}") from e
+    if arr.ndim != 2:
+        raise SceneError(f"label image {path} has shape {arr.shape}, expected (H, W)")
+    return arr.astype(np.int32)
+
+
+def frame_digest(frame: Frame) -> str:
+    """sha256 of the frame's colour at the processing resolution (shape included)."""
+    color = np.ascontiguousarray(frame.color, dtype=np.uint8)
+    h = hashlib.sha256(str(color.shape).encode())
+    h.update(color.tobytes())
+    return h.hexdigest()
+
+
+class CachedProvider:
+    """Wrap any :class:`~re0.masks.base.MaskProvider` with the on-disk mask cache.
+
+    Parameters
+    ----------
+    provider : MaskProvider
+        The provider; its ``cache_key()`` must change whenever its output would.
+    cache_dir : path-like, optional
+        Cache root (default :func:`default_cache_dir`). Entries live in
+        ``cache_dir / <sanitised cache_key> / <first 2 hex> / <digest>.png``.
+    enabled : bool
+        ``False`` (``--no-cache``): always compute, and overwrite the entries.
+
+    Attributes
+    ----------
+    hits, misses : int
+        Counters, for reports and tests.
+    """
+
+    def __init__(
+        self,
+        provider: MaskProvider,
+        cache_dir: str | os.PathLike[str] | None = None,
+        enabled: bool = True,
+    ) -> None:
+        self.provider = provider
+        self.name = provider.name
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+        self.enabled = enabled
+        self.hits = 0
+        self.misses = 0
+        key = provider.cache_key()
+        # The key becomes a folder name: keep it readable but filesystem-safe.
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in key)[:80]
+        self._dir = self.cache_dir / f"{safe}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
+
+    def cache_key(self) -> str:
+        """The wrapped provider's key (the cache is transparent)."""
+        return self.provider.cache_key()
+
+    @property
+    def frames_per_encoder(self) -> int:
+        """Passthrough of the wrapped provider's natural batch size (1 if it has none)."""
+        return int(getattr(self.provider, "frames_per_encoder", 1))
+
+    def entry_path(self, frame: Frame) -> Path:
+        """Where the frame's label image is cached."""
+        d = frame_digest(frame)
+        return self._dir / d[:2] / f"{d}.png"
+
+    def _load(self, frame: Frame) -> np.ndarray | None:
+        if not self.enabled:
+            return None
+        path = self.entry_path(frame)
+        if not path.is_file():
+            return None
+        try:
+            labels = read_label_png(path)
+        except SceneError:
+            return None  # truncated / corrupt: recompute and overwrite
+        if labels.shape != frame.color.shape[:2]:
+            return None
+        return labels
+
+    def _store(self, frame: Frame, labels: np.ndarray) -> None:
+        write_label_png(self.entry_path(frame), labels)
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        """Cached label image of one frame."""
+        hit = self._load(frame)
+        if hit is not None:
+            self.hits += 1
+            return hit
+        self.misses += 1
+        labels = np.asarray(self.provider(frame), dtype=np.int32)
+        self._store(frame, labels)
+        return labels
+
+    def predict_batch(self, frames: Sequence[Frame]) -> list[np.ndarray]:
+        """Cached label images of several frames; only the misses are computed.
+
+        Misses go to the provider's ``predict_batch`` in one call when it has one (so
+        ``sam`` still tiles them into shared encoder runs), else frame by frame.
+        """
+        out: list[np.ndarray | None] = [self._load(f) for f in frames]
+        miss = [i for i, o in enumerate(out) if o is None]
+        self.hits += len(frames) - len(miss)
+        self.misses += len(miss)
+        if miss:
+            batch: Any = getattr(self.provider, "predict_batch", None)
+            todo = [frames[i] for i in miss]
+            results = list(batch(todo)) if callable(batch) else [self.provider(f) for f in todo]
+            for i, lab in zip(miss, results, strict=True):
+                lab = np.asarray(lab, dtype=np.int32)
+                self._store(frames[i], lab)
+                out[i] = lab
+        return [o for o in out if o is not None]
