@@ -35,9 +35,8 @@ def _warn_one_line(
 # --------------------------------------------------------------------------- segment
 
 
-def add_segment_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by ``segment`` and ``demo`` (and later ``batch``)."""
-    g = p.add_argument_group("frames")
+def add_frame_options(g: Any) -> None:
+    """``--frame-step`` and ``--size``, for every command that reads frames."""
     g.add_argument(
         "--frame-step", type=int, default=ReadConfig.frame_step, help=doc(ReadConfig, "frame_step")
     )
@@ -48,6 +47,12 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         metavar="HxW",
         help=doc(ReadConfig, "size", "240x320"),
     )
+
+
+def add_segment_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``segment`` and ``demo`` (and later ``batch``)."""
+    g = p.add_argument_group("frames")
+    add_frame_options(g)
     g.add_argument(
         "--depth-scale",
         type=float,
@@ -395,16 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PROVIDER",
         help="sam | classical | oracle | oracle-noisy (default: sam)",
     )
-    s.add_argument(
-        "--frame-step", type=int, default=ReadConfig.frame_step, help=doc(ReadConfig, "frame_step")
-    )
-    s.add_argument(
-        "--size",
-        type=parse_size,
-        default=ReadConfig().size,
-        metavar="HxW",
-        help=doc(ReadConfig, "size", "240x320"),
-    )
+    add_frame_options(s)
     s.add_argument("--no-cache", action="store_true", help="recompute even if cached")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_masks)

@@ -131,7 +131,7 @@ def realign(
     votes = VoteTable(start.shape[0])
     votes.labels[:] = start
     for o in observations:
-        aligned, next_id = align(votes.labels[o.index], o.mask, next_id, cfg)
+        aligned, next_id = align(votes.labels[o.index], o.mask, next_id, cfg, votes.best[o.index])
         votes.add(o.index, aligned)
     return votes, next_id
 
@@ -191,7 +191,9 @@ def segment(
             proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
             mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
             t1 = time.perf_counter()
-            aligned, next_id = align(votes.labels[proj.index], mask, next_id, cfg.align)
+            aligned, next_id = align(
+                votes.labels[proj.index], mask, next_id, cfg.align, votes.best[proj.index]
+            )
             votes.add(proj.index, aligned)
             t2 = time.perf_counter()
             seconds["project"] += t1 - t0

@@ -45,7 +45,11 @@ class AlignConfig:
 
 
 def align(
-    running: np.ndarray, masks: np.ndarray, next_id: int, config: AlignConfig | None = None
+    running: np.ndarray,
+    masks: np.ndarray,
+    next_id: int,
+    config: AlignConfig | None = None,
+    weight: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
     """Map one frame's mask ids onto the running labels (Alg. 1).
 
@@ -57,6 +61,9 @@ def align(
         Mask id of each visible point in this frame (0 = background).
     next_id : int
         The first unused instance id (``max(S_final) + 1``).
+    weight : (V,) float, optional
+        Votes each point holds for its running label; with ``exclusive`` the claimant
+        holding the most votes keeps a contested label (default: point counts).
 
     Returns
     -------
@@ -85,7 +92,9 @@ def align(
     best_count = np.zeros(k, dtype=np.int64)
     if has.any():
         span = int(prev.max()) + 1
-        keys, counts = np.unique(m[has].astype(np.int64) * span + prev[has], return_counts=True)
+        keys, inv, counts = np.unique(
+            m[has].astype(np.int64) * span + prev[has], return_inverse=True, return_counts=True
+        )
         km = keys // span
         # For each mask the pair with the highest count; ties go to the smaller label
         # (lexsort is stable, so the last entry per mask is max count, min label).
@@ -94,6 +103,12 @@ def align(
         win = order[last]
         best_label[km[win]] = keys[win] % span
         best_count[km[win]] = counts[win]
+        if weight is not None:
+            wsum = np.bincount(inv, weights=weight[fg][has], minlength=len(keys))
+            best_weight = np.zeros(k)
+            best_weight[km[win]] = wsum[win]
+    if weight is None or not has.any():
+        best_weight = best_count.astype(np.float64)
     ambiguous = np.zeros(k, dtype=bool)
     if cfg.min_labelled >= 0:
         labelled = np.bincount(m[has], minlength=k)
@@ -111,8 +126,10 @@ def align(
         adopt = best_count > cfg.k_align * size
     if cfg.exclusive and adopt.sum() > 1:
         cand = np.flatnonzero(adopt)
-        # Per claimed label, the claimant with the largest count wins (ties: lower mask).
-        order = cand[np.lexsort((cand, -best_count[cand], best_label[cand]))]
+        # Per claimed label, the claimant whose points carry the most votes for it wins
+        # (the label's long-time holder, not the object an under-segmented mask joined
+        # to it once); then the larger count, then the lower mask.
+        order = cand[np.lexsort((cand, -best_count[cand], -best_weight[cand], best_label[cand]))]
         lab = best_label[order]
         first = np.r_[True, lab[1:] != lab[:-1]]
         adopt[order[~first]] = False

@@ -327,17 +327,22 @@ def merge_instances(
         if a.size == 0:
             it -= 1
             break
-        m = len(uniq_root)
-        graph = sparse.coo_matrix((np.ones(a.size, np.int8), (a, b)), shape=(m, m))
-        _, comp = connected_components(graph, directed=False)
-        # Each component keeps its smallest member id: deterministic, order-free.
-        comp_min = np.full(int(comp.max()) + 1, n, np.int64)
-        np.minimum.at(comp_min, comp, uniq_root)
-        root = comp_min[comp[rc]]
+        root = union_min(uniq_root, a, b)[rc]
     out = np.zeros_like(labels, dtype=np.int32)
     has = compact >= 0
     out[has] = ids[root[compact[has]]]
     return out, it
+
+
+def union_min(ids: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Join ``ids[a[k]]`` with ``ids[b[k]]`` for every k; each connected group takes its
+    smallest id (deterministic, independent of edge order). Returns (len(ids),) ids."""
+    m = len(ids)
+    graph = sparse.coo_matrix((np.ones(a.size, np.int8), (a, b)), shape=(m, m))
+    _, comp = connected_components(graph, directed=False)
+    comp_min = np.full(int(comp.max()) + 1, np.iinfo(np.int64).max, np.int64)
+    np.minimum.at(comp_min, comp, ids)
+    return comp_min[comp]
 
 
 def instance_scores(tab: InstanceFrameTable, k_proj: float) -> np.ndarray:

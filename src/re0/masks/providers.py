@@ -13,9 +13,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse.csgraph import connected_components
 
+from re0.lift.merge import union_min
 from re0.masks.base import MaskProvider
 from re0.masks.cache import read_label_png, write_label_png
 from re0.scene.types import Frame, Scene, SceneError
@@ -137,14 +136,7 @@ def perturb_labels(labels: np.ndarray, rng: np.random.Generator, cfg: NoiseConfi
         first = np.r_[True, both[order][1:, 0] != both[order][:-1, 0]]
         pick = both[order][first]  # one random neighbour per mask
         pick = pick[rng.random(len(pick)) < cfg.p_merge]
-        graph = sparse.coo_matrix(
-            (np.ones(len(pick), np.int8), (pick[:, 0], pick[:, 1])), shape=(n, n)
-        )
-        _, comp = connected_components(graph, directed=False)
-        # Each merged group takes its smallest id.
-        comp_min = np.full(int(comp.max()) + 1, n, np.int64)
-        np.minimum.at(comp_min, comp, ids)
-        remap = comp_min[comp]
+        remap = union_min(ids, pick[:, 0], pick[:, 1])  # each group takes its smallest id
     drop = rng.random(n) < cfg.p_drop
     remap[drop] = 0
     remap[0] = 0

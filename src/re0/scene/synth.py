@@ -38,12 +38,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 from scipy import ndimage
+from scipy.spatial.transform import Rotation
 
 from re0.scene.ply import write_ply
 from re0.scene.types import Intrinsics
@@ -90,6 +93,13 @@ _LIGHT_FILL = np.array([-0.6, -0.35, 0.4], dtype=np.float32) / np.float32(
 # Nothing is closer than this to a camera; corners nearer than it count as "behind".
 _NEAR = 0.02
 
+#: Frame step of a segmenter reading the video (ScanNet practice, the paper's "jump
+#: frame"); at the default 300 frames, every ``JUMP``-th frame is a key pose.
+JUMP = 10
+
+# Largest change of heading between consecutive key poses, degrees (per frame: / JUMP).
+_MAX_TURN = 50.0
+
 
 @dataclass
 class SynthConfig:
@@ -98,8 +108,9 @@ class SynthConfig:
     seed: int = 0
     """Seed of the layout, colours, trajectory and sensor noise; equal seeds give equal
     scans, byte for byte."""
-    frames: int = 60
-    """Number of camera frames (the trajectory is two loops around the room)."""
+    frames: int = 300
+    """Number of camera frames: a smooth video, two loops around the room, through a
+    key pose every ``min(10, frames // 30)`` frames (see :func:`_trajectory`)."""
     color_size: tuple[int, int] = (480, 640)
     """(height, width) of the colour images."""
     depth_size: tuple[int, int] = (240, 320)
@@ -927,15 +938,20 @@ def _room_table(
 # Camera
 
 
-def _intrinsics(config: SynthConfig) -> tuple[Intrinsics, Intrinsics]:
-    """Colour intrinsics from the field of view; depth = the same camera, scaled."""
-    h, w = config.color_size
-    f = round(w / 2 / math.tan(math.radians(config.fov_x_deg) / 2), 4)
+def _camera(size: tuple[int, int], fov_x_deg: float) -> Intrinsics:
+    """Intrinsics of an image of ``size`` (height, width) with the given field of view."""
+    h, w = size
+    f = round(w / 2 / math.tan(math.radians(fov_x_deg) / 2), 4)
     # A principal point a little off-centre, as in real calibrations, so that code which
     # assumes the image centre shows up in tests.
-    color = Intrinsics(
+    return Intrinsics(
         f, f, round((w - 1) / 2 + 0.004 * w, 4), round((h - 1) / 2 - 0.003 * h, 4), w, h
     )
+
+
+def _intrinsics(config: SynthConfig) -> tuple[Intrinsics, Intrinsics]:
+    """Colour intrinsics from the field of view; depth = the same camera, scaled."""
+    color = _camera(config.color_size, config.fov_x_deg)
     hd, wd = config.depth_size
     return color, color.scaled(wd, hd)
 
@@ -954,46 +970,156 @@ def _look(position: np.ndarray, yaw: float, pitch: float, roll: float) -> np.nda
     return pose
 
 
+def _key_step(frames: int) -> int:
+    """Frames from one key pose of the trajectory to the next: the segmentation tool's
+    default frame step (:data:`JUMP`) once there are enough frames for ~30 key poses."""
+    return max(1, min(JUMP, frames // 30))
+
+
+def _wrap(angle: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
 def _trajectory(
     rng: np.random.Generator,
     config: SynthConfig,
     table: _PrimTable,
     room: np.ndarray,
     placed: list[_Placed],
-    k_depth: Intrinsics,
 ) -> np.ndarray:
-    """Camera poses, (T, 4, 4) float64: two loops on ellipses about 1 m inside the walls.
+    """Camera poses, (T, 4, 4) float64: a smooth video through ~30 key poses.
 
-    The first half of the frames circles the room looking across it. The second half
-    is planned for coverage: each frame goes to the object seen in the fewest frames so
-    far, and of a few viewpoints near it (checked with a coarse render) keeps the one
-    that sees it best; those frames are then ordered by angle into a second loop. So
-    objects tucked into corners or behind others get their views too.
+    Key pose ``k`` is frame ``k * step`` (``step`` = :func:`_key_step`, 10 at the
+    default 300 frames, so the frames a segmenter reads at its default step are exactly
+    the key poses); the frames between are interpolated, positions on a closed
+    Catmull-Rom spline and orientations by quaternion slerp, so consecutive frames are
+    a few cm and a few degrees apart and the video ends where it started.
+
+    The key poses make two loops around the room (see :func:`_key_poses`): the first
+    on an ellipse about 1 m inside the walls looking across the room, the second a
+    little further in and planned for coverage.
+    """
+    n = config.frames
+    step = _key_step(n)
+    n_keys = -(-n // step)
+    keys, fallback = _key_poses(rng, config, table, room, placed, n_keys)
+    width, depth = float(room[0]), float(room[1])
+    while True:
+        poses = _interpolate(keys, n, step)
+        # A planned key pulled towards its object may bring the path between two keys
+        # near a tall object: such keys go back to their viewpoint on the loop.
+        bad = {
+            int(f // step) + d
+            for f in range(n)
+            if not _clear(poses[f, :3, 3], placed, width, depth)
+            for d in (0, 1)
+        }
+        changed = [k % n_keys for k in bad if k % n_keys in fallback]
+        if not changed:
+            return poses
+        for k in changed:
+            keys[k] = fallback.pop(k)
+
+
+def _clear(pos: np.ndarray, placed: list[_Placed], width: float, depth: float) -> bool:
+    """Whether a camera here is inside the room and away from anything as tall as it."""
+    if not (0.3 < pos[0] < width - 0.3 and 0.3 < pos[1] < depth - 0.3):
+        return False
+    for o in placed:
+        if o.aabb[5] > pos[2] - 0.3:
+            gx = max(o.aabb[0] - pos[0], 0.0, pos[0] - o.aabb[1])
+            gy = max(o.aabb[2] - pos[1], 0.0, pos[1] - o.aabb[3])
+            if math.hypot(gx, gy) < 0.25:
+                return False
+    return True
+
+
+def _interpolate(keys: list[np.ndarray], n: int, step: int) -> np.ndarray:
+    """``n`` poses through cyclic key poses, key ``k`` at frame ``k * step``.
+
+    Positions: uniform Catmull-Rom spline (passes through the keys, continuous
+    velocity); orientations: slerp between consecutive keys.
+    """
+    k = len(keys)
+    key = np.array(keys)
+    f = np.arange(n)
+    seg = f // step
+    s = ((f % step) / step)[:, None]
+    pts = key[:, :3, 3]
+    p0, p1, p2, p3 = (pts[(seg + d) % k] for d in (-1, 0, 1, 2))
+    pos = 0.5 * (
+        2 * p1
+        + (p2 - p0) * s
+        + (2 * p0 - 5 * p1 + 4 * p2 - p3) * s**2
+        + (3 * p1 - p0 - 3 * p2 + p3) * s**3
+    )
+    q = Rotation.from_matrix(key[:, :3, :3]).as_quat()
+    qa, qb = q[seg], q[(seg + 1) % k]
+    dot = np.sum(qa * qb, axis=1, keepdims=True)
+    qb = np.where(dot < 0, -qb, qb)  # the shorter way round
+    angle = np.arccos(np.clip(np.abs(dot), 0.0, 1.0))
+    small = angle < 1e-6
+    sin = np.where(small, 1.0, np.sin(angle))
+    wa = np.where(small, 1.0 - s, np.sin((1.0 - s) * angle) / sin)
+    wb = np.where(small, s, np.sin(s * angle) / sin)
+    quat = wa * qa + wb * qb
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, :3, :3] = Rotation.from_quat(quat).as_matrix()
+    poses[:, :3, 3] = pos
+    return poses
+
+
+def _key_poses(
+    rng: np.random.Generator,
+    config: SynthConfig,
+    table: _PrimTable,
+    room: np.ndarray,
+    placed: list[_Placed],
+    n_keys: int,
+) -> tuple[list[np.ndarray], dict[int, np.ndarray]]:
+    """Key poses of the trajectory, and a fallback for those pulled off the loop.
+
+    Keys advance evenly in angle about the room's centre, two turns in all. The first
+    half looks across the room. The second half is planned for coverage: each key looks
+    at the object seen in the fewest keys so far among those it can turn to (a key
+    turns at most :data:`_MAX_TURN` from the previous one, so the video stays smooth),
+    from the best of a few viewpoints near its place on the loop (checked with a coarse
+    render), pulled towards the object where it is hidden from the loop. So objects
+    tucked into corners or behind others get their views too.
 
     The camera stays above everything but the tall objects, which stand against the
     walls, out of its way. Pitch stays >= ~17 degrees so that (for 4:3 images and the
     default field of view) no ray reaches the ceiling.
     """
-    n = config.frames
-    n_in = (n + 1) // 2
+    n1 = (n_keys + 1) // 2
     width, depth = float(room[0]), float(room[1])
     cx, cy = width / 2, depth / 2
     a, b = width / 2 - 1.0, depth / 2 - 1.0
     phase = float(rng.uniform(0, 2 * math.pi))
-    poses: list[np.ndarray] = []
-    for i in range(n_in):
-        th = phase + 2 * math.pi * i / n_in
+    d_th = 4 * math.pi / max(n_keys, 2)
+    keys: list[np.ndarray] = []
+    yaws: list[float] = []
+    pitches: list[float] = []
+    for i in range(n1):
+        th = phase + d_th * i
         z = config.camera_height + float(rng.uniform(-0.07, 0.07))
         pos = np.array([cx + a * math.cos(th), cy + b * math.sin(th), z])
         pos[:2] += rng.uniform(-0.05, 0.05, 2)
         yaw = th + math.pi + math.radians(25) * math.sin(2 * th + phase)
         pitch = math.radians(22 + 4 * math.sin(3 * th))
-        poses.append(_look(pos, yaw, pitch, math.radians(float(rng.uniform(-3, 3)))))
-    if n == n_in or not placed:
-        return np.array(poses)
+        keys.append(_look(pos, yaw, pitch, math.radians(float(rng.uniform(-3, 3)))))
+        yaws.append(yaw)
+        pitches.append(pitch)
+    fallback: dict[int, np.ndarray] = {}
+    if n_keys == n1 or not placed:
+        return keys, fallback
 
-    # Coverage bookkeeping on coarse renders (~1/4 of the depth resolution per side).
-    low = k_depth.scaled(max(16, k_depth.width // 4), max(12, k_depth.height // 4))
+    # Coverage bookkeeping on coarse renders, independent of the image sizes (so the
+    # trajectory is too).
+    hd, wd = config.depth_size
+    low = _camera((max(12, round(80 * hd / wd)), 80), config.fov_x_deg)
     rays = _pixel_rays(low)
     n_inst = int(table.instance.max())
     min_px = max(2, low.width * low.height // 1000)
@@ -1003,59 +1129,81 @@ def _trajectory(
         return np.bincount(table.instance[pid].ravel(), minlength=n_inst + 1)
 
     frames_seen = np.zeros(n_inst + 1, np.int64)
-    for pose in poses:
+    for pose in keys:
         frames_seen += seen(pose) >= min_px
     first = 6  # instances 1..5 are the floor and the walls: seen anyway
     centres = [
         ((o.aabb[0] + o.aabb[1]) / 2, (o.aabb[2] + o.aabb[3]) / 2, (o.aabb[4] + o.aabb[5]) / 2)
         for o in placed
     ]
+    max_turn = math.radians(_MAX_TURN)
+    for k in range(n1, n_keys):
+        th0 = phase + d_th * k
+        prev_yaw, prev_pitch = yaws[-1], pitches[-1]
+        # The next key (the first, at the end) bounds the turn too.
+        next_yaw = yaws[0] if k == n_keys - 1 else None
+        home = np.array([cx + 0.85 * a * math.cos(th0), cy + 0.85 * b * math.sin(th0)])
 
-    def clear(pos: np.ndarray) -> bool:
-        """Whether a camera here is inside the room and away from anything as tall as it."""
-        if not (0.3 < pos[0] < width - 0.3 and 0.3 < pos[1] < depth - 0.3):
-            return False
-        for o in placed:
-            if o.aabb[5] > pos[2] - 0.3:
-                gx = max(o.aabb[0] - pos[0], 0.0, pos[0] - o.aabb[1])
-                gy = max(o.aabb[2] - pos[1], 0.0, pos[1] - o.aabb[3])
-                if math.hypot(gx, gy) < 0.25:
-                    return False
-        return True
+        def reachable(yaw: float, prev_yaw: float = prev_yaw, nxt: float | None = next_yaw) -> bool:
+            ok = abs(_wrap(yaw - prev_yaw)) <= max_turn
+            return ok and (nxt is None or abs(_wrap(nxt - yaw)) <= max_turn)
 
-    planned: list[tuple[float, np.ndarray]] = []
-    for _ in range(n - n_in):
-        inst = first + int(np.argmin(frames_seen[first:]))  # lowest id wins ties
-        tx, ty, tz = centres[inst - first]
-        ang = math.atan2(ty - cy, tx - cx)
-        best: tuple[int, float, np.ndarray, np.ndarray] | None = None
+        order = np.argsort(frames_seen[first:], kind="stable")
+        inst = -1
+        for j in order:
+            tx, ty, _ = centres[int(j)]
+            if reachable(math.atan2(ty - home[1], tx - home[0])):
+                inst = first + int(j)
+                break
+        best: tuple[int, float, float, np.ndarray, np.ndarray, bool] | None = None
         # Viewpoints on the loop beside the object; if none sees it well (it is hidden
         # behind something from there), also viewpoints nearer to it, looking down steeply.
-        for pull in (0.0, 0.5):
+        for pull in (0.0, 0.5) if inst >= 0 else (0.0,):
             if best is not None and best[0] >= 4 * min_px:
                 break
             for offset in (-0.25, 0.0, 0.25):
-                th = ang + offset + float(rng.uniform(-0.05, 0.05))
+                th = th0 + offset * d_th + float(rng.uniform(-0.02, 0.02))
                 z = config.camera_height + float(rng.uniform(-0.07, 0.07))
                 pos = np.array([cx + 0.85 * a * math.cos(th), cy + 0.85 * b * math.sin(th), z])
-                pos[:2] += pull * (np.array([tx, ty]) - pos[:2])
-                if pull > 0 and not clear(pos):
-                    continue
-                dx, dy = tx - pos[0], ty - pos[1]
-                yaw = math.atan2(dy, dx) + math.radians(float(rng.uniform(-6, 6)))
-                pitch = math.atan2(z - tz, math.hypot(dx, dy))
-                pitch = min(max(pitch, math.radians(20)), math.radians(70))
-                pose = _look(pos, yaw, pitch, math.radians(float(rng.uniform(-3, 3))))
+                roll = math.radians(float(rng.uniform(-3, 3)))
+                if inst < 0:  # nothing to turn to: look as far across as the turn allows
+                    turn = _wrap(th + math.pi - prev_yaw)
+                    yaw = prev_yaw + max(-max_turn, min(max_turn, turn))
+                    pitch = math.radians(24)
+                else:
+                    tx, ty, tz = centres[inst - first]
+                    pos[:2] += pull * (np.array([tx, ty]) - pos[:2])
+                    if pull > 0 and not _clear(pos, placed, width, depth):
+                        continue
+                    dx, dy = tx - pos[0], ty - pos[1]
+                    yaw = math.atan2(dy, dx) + math.radians(float(rng.uniform(-6, 6)))
+                    if not reachable(yaw):
+                        continue
+                    pitch = math.atan2(z - tz, math.hypot(dx, dy))
+                    lo, hi = max(20.0, math.degrees(prev_pitch) - 30), math.degrees(prev_pitch) + 30
+                    pitch = min(max(pitch, math.radians(lo)), math.radians(min(hi, 70.0)))
+                pose = _look(pos, yaw, pitch, roll)
                 counts = seen(pose)
-                if best is None or counts[inst] > best[0]:
-                    best = (int(counts[inst]), math.atan2(pos[1] - cy, pos[0] - cx), pose, counts)
-        assert best is not None
-        frames_seen += best[3] >= min_px
-        # Move on from an object that stays hard to see rather than spend every frame on it.
-        frames_seen[inst] += 1 if best[0] >= min_px else 3
-        planned.append((best[1], best[2]))
-    planned.sort(key=lambda item: item[0])
-    return np.array(poses + [pose for _, pose in planned])
+                score = int(counts[inst]) if inst >= 0 else 0
+                if best is None or score > best[0]:
+                    best = (score, yaw, pitch, pose, counts, pull > 0)
+        if best is None:  # every viewpoint ruled out: the plain loop view
+            yaw = prev_yaw + max(-max_turn, min(max_turn, _wrap(th0 + math.pi - prev_yaw)))
+            pose = _look(np.array([*home, config.camera_height]), yaw, math.radians(24), 0.0)
+            best = (0, yaw, math.radians(24), pose, seen(pose), False)
+        score, yaw, pitch, pose, counts, pulled = best
+        frames_seen += counts >= min_px
+        if inst >= 0:
+            # Move on from an object that stays hard to see rather than spend every key on it.
+            frames_seen[inst] += 1 if score >= min_px else 3
+        if pulled:
+            home_pose = pose.copy()
+            home_pose[:2, 3] = home
+            fallback[len(keys)] = home_pose
+        keys.append(pose)
+        yaws.append(yaw)
+        pitches.append(pitch)
+    return keys, fallback
 
 
 def _pixel_rays(k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -1357,13 +1505,19 @@ def _shade(
 # Sensor model and fusion
 
 
-def _holes(rng: np.random.Generator, shape: tuple[int, int], fraction: float) -> np.ndarray:
-    """(H, W) bool: blobs covering ``fraction`` of the pixels (smoothed noise, thresholded)."""
+def _holes(rng: np.random.Generator, shape: tuple[int, int, int], fraction: float) -> np.ndarray:
+    """(T, H, W) bool: per frame, blobs covering ``fraction`` of the pixels (smoothed
+    noise, thresholded at its per-frame quantile)."""
     if fraction <= 0:
         return np.zeros(shape, dtype=bool)
-    sigma = max(shape) / 80.0  # blobs of a few pixels at 320 x 240, scaling with the image
-    noise = ndimage.gaussian_filter(rng.standard_normal(shape).astype(np.float32), sigma)
-    return noise > np.quantile(noise, 1.0 - fraction)
+    t, h, w = shape
+    sigma = max(h, w) / 80.0  # blobs of a few pixels at 320 x 240, scaling with the image
+    noise = rng.standard_normal(shape, dtype=np.float32)
+    noise = ndimage.gaussian_filter(noise, (0.0, sigma, sigma), truncate=3.0)
+    flat = noise.reshape(t, h * w)
+    rank = min(h * w - 1, int(round((1.0 - fraction) * (h * w - 1))))
+    threshold = np.partition(flat, rank, axis=1)[:, rank : rank + 1]
+    return (flat > threshold).reshape(shape)
 
 
 def _fuse(
@@ -1371,26 +1525,29 @@ def _fuse(
     masks: np.ndarray,
     colors: np.ndarray,
     poses: np.ndarray,
-    k_depth: Intrinsics,
-    k_color: Intrinsics,
+    k: Intrinsics,
     room: np.ndarray,
     voxel: float,
     n_instances: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fuse exact depth frames into a voxel-downsampled cloud, as a scanner would.
 
+    One pass over chunks of frames (small arrays: fresh large allocations are slow):
+    a dense voxel -> index table, numbered as voxels first appear, and ``np.bincount``
+    sums; no sorting of the samples.
+
     Parameters
     ----------
-    depths : (T, Hd, Wd) float32
+    depths : (T, H, W) float32
         Exact depth, 0 where nothing was measured.
-    masks : (T, Hd, Wd) uint16
-        Instance per depth pixel.
-    colors : (T, Hc, Wc, 3) uint8
-        Colour frames (same camera, maybe another resolution).
+    masks : (T, H, W) uint16
+        Instance per pixel.
+    colors : (T, H, W, 3) uint8
+        Colour per pixel (rendered on the depth pixel grid).
     poses : (T, 4, 4) float64
         Camera-to-world.
-    k_depth, k_color : Intrinsics
-        Intrinsics of the depth and colour images.
+    k : Intrinsics
+        Intrinsics of the depth images.
     room : (3,) float
         Room size; all points lie in ``[0, room]``.
     voxel : float
@@ -1401,78 +1558,115 @@ def _fuse(
     Returns
     -------
     points : (N, 3) float32
-        Mean position of the samples in each occupied voxel.
+        Mean position of the samples in each occupied voxel (voxels in grid order).
     colors : (N, 3) uint8
-        Mean colour (seen at each sample's pixel).
+        Mean colour of the samples.
     instances : (N,) int32
-        The majority instance of the voxel's samples.
+        The majority instance of the voxel's samples (the lowest id on ties).
     """
-    rx, ry = (r.reshape(-1) for r in _pixel_rays(k_depth))
-    # The colour pixel that the same ray passes through (nearest neighbour).
-    sx, sy = k_color.width / k_depth.width, k_color.height / k_depth.height
-    uc = np.clip(np.rint((np.arange(k_depth.width) + 0.5) * sx - 0.5), 0, k_color.width - 1)
-    vc = np.clip(np.rint((np.arange(k_depth.height) + 0.5) * sy - 0.5), 0, k_color.height - 1)
-    color_index = (vc[:, None] * k_color.width + uc[None, :]).astype(np.int64).reshape(-1)
+    t_frames = depths.shape[0]
+    rx, ry = (r.reshape(1, -1) for r in _pixel_rays(k))
+    rot = poses[:, :3, :3].astype(np.float32)
+    trans = poses[:, :3, 3].astype(np.float32)
     # The grid is offset by an odd fraction of a voxel so that the room's planes
     # (x = 0, z = 0, ...) do not fall on voxel boundaries and split into two layers.
-    offset = 0.37 * voxel + voxel  # +1 voxel: points a hair below 0 stay in the grid
+    offset = np.float32(0.37 * voxel + voxel)  # +1 voxel: points a hair below 0 stay in
+    inv_voxel = np.float32(1.0 / voxel)
     dims = np.floor((np.asarray(room, np.float64) + offset) / voxel).astype(np.int64) + 2
-    keys: list[np.ndarray] = []
-    xyz: list[list[np.ndarray]] = [[], [], []]
-    rgb: list[list[np.ndarray]] = [[], [], []]
-    inst: list[np.ndarray] = []
-    for f in range(depths.shape[0]):
-        z = depths[f].reshape(-1)
-        ok = np.flatnonzero(z > 0)
-        zs = z[ok]
-        cx, cy = rx[ok] * zs, ry[ok] * zs
-        r, t = poses[f, :3, :3].astype(np.float32), poses[f, :3, 3].astype(np.float32)
-        key = np.zeros(ok.shape[0], np.int64)
+    lut = np.full(int(np.prod(dims)), -1, np.int32)
+    n_vox = 0
+    # count, x, y, z, r, g, b
+    sums: list[np.ndarray] = [np.zeros(0, np.int64)] + [np.zeros(0) for _ in range(6)]
+    first: list[np.ndarray] = []  # instance of each voxel's first sample
+    odd_vox: list[np.ndarray] = []  # samples whose instance differs from that
+    odd_ins: list[np.ndarray] = []
+    chunk = max(1, (1 << 19) // max(1, rx.shape[1]))  # ~0.5 M samples
+    for f0 in range(0, t_frames, chunk):
+        fs = slice(f0, min(t_frames, f0 + chunk))
+        z = depths[fs].reshape(-1, rx.shape[1])
+        cx, cy = rx * z, ry * z
+        ok = (z > 0).reshape(-1)
+        sel = np.flatnonzero(ok) if not ok.all() else None
+        key = np.zeros(z.size, np.int64)
+        xyz: list[np.ndarray] = []
         for i in range(3):
-            w = r[i, 0] * cx + r[i, 1] * cy + r[i, 2] * zs + t[i]
-            g = np.clip(np.floor((w + offset) / voxel), 0, dims[i] - 1).astype(np.int64)
-            key = key * dims[i] + g
-            xyz[i].append(w)
-        keys.append(key)
-        ci = color_index[ok]
-        for i in range(3):
-            rgb[i].append(colors[f][..., i].reshape(-1)[ci])
-        inst.append(masks[f].reshape(-1)[ok])
-    key = np.concatenate(keys)
-    ins = np.concatenate(inst).astype(np.int64)
-    n_cells = int(np.prod(dims))
-    inverse: np.ndarray
-    counts: np.ndarray
-    if n_cells <= 1 << 24:  # up to ~200 MB of temporary tables
-        # A dense occupancy count is much faster than sorting the samples.
-        counts_all = np.bincount(key, minlength=n_cells)
-        occupied = np.flatnonzero(counts_all)
-        lut = np.zeros(n_cells, np.int32)
-        lut[occupied] = np.arange(occupied.shape[0], dtype=np.int32)
-        inverse = lut[key]
-        counts = counts_all[occupied]
-    else:
-        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    n_vox = counts.shape[0]
+            w = rot[fs, i, 0, None] * cx
+            w += rot[fs, i, 1, None] * cy
+            w += rot[fs, i, 2, None] * z
+            w += trans[fs, i, None]
+            w = w.reshape(-1)
+            xyz.append(w)
+            g = np.floor((w + offset) * inv_voxel)
+            np.clip(g, 0, dims[i] - 1, out=g)
+            key *= dims[i]
+            key += g.astype(np.int64)
+        ins = masks[fs].reshape(-1)
+        rgb = colors[fs].reshape(-1, 3)
+        if sel is not None:
+            key, ins, rgb = key[sel], ins[sel], rgb[sel]
+            xyz = [w[sel] for w in xyz]
+        inv = lut[key]
+        new = inv < 0
+        if new.any():
+            new_keys, at = np.unique(key[new], return_index=True)
+            lut[new_keys] = np.arange(n_vox, n_vox + new_keys.shape[0], dtype=np.int32)
+            first.append(ins[np.flatnonzero(new)[at]])
+            n_vox += new_keys.shape[0]
+            inv = lut[key]
+        weights = [None, *xyz, rgb[:, 0], rgb[:, 1], rgb[:, 2]]
+        for j, wt in enumerate(weights):
+            add = np.bincount(inv, weights=wt, minlength=n_vox)
+            add[: sums[j].shape[0]] += sums[j]
+            sums[j] = add
+        first_ins = np.concatenate(first)
+        odd = np.flatnonzero(ins != first_ins[inv])
+        odd_vox.append(inv[odd])
+        odd_ins.append(ins[odd])
+    counts = sums[0]
+    first_ins = np.concatenate(first).astype(np.int64)
+    instances = first_ins.astype(np.int32)
+    ov, oi = np.concatenate(odd_vox), np.concatenate(odd_ins).astype(np.int64)
+    if ov.shape[0]:
+        # Full votes only for the voxels whose samples disagree.
+        vox, local = np.unique(ov, return_inverse=True)
+        votes = np.bincount(
+            local * (n_instances + 1) + oi, minlength=vox.shape[0] * (n_instances + 1)
+        ).reshape(vox.shape[0], n_instances + 1)
+        n_odd = votes.sum(axis=1)
+        votes[np.arange(vox.shape[0]), first_ins[vox]] = counts[vox].astype(np.int64) - n_odd
+        instances[vox] = votes.argmax(axis=1)
+    # Grid order (x-major), independent of the order the voxels were first seen in.
+    order = lut[np.flatnonzero(lut >= 0)]
     points = np.empty((n_vox, 3), np.float32)
     colours = np.empty((n_vox, 3), np.uint8)
     for i in range(3):
-        pos = np.concatenate(xyz[i])
-        points[:, i] = np.bincount(inverse, weights=pos, minlength=n_vox) / counts
-        mean_c = np.bincount(inverse, weights=np.concatenate(rgb[i]), minlength=n_vox) / counts
-        colours[:, i] = np.clip(np.rint(mean_c), 0, 255)
-    pair = inverse.astype(np.int64) * (n_instances + 1) + ins
-    votes = np.bincount(pair, minlength=n_vox * (n_instances + 1))
-    instances = votes.reshape(n_vox, n_instances + 1).argmax(axis=1).astype(np.int32)
-    return points, colours, instances
+        points[:, i] = (sums[1 + i] / counts)[order]
+        colours[:, i] = np.clip(np.rint(sums[4 + i] / counts), 0, 255)[order]
+    return points, colours, instances[order]
 
 
 # --------------------------------------------------------------------------------------
 # Public API
 
 
+def _resize(images: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(T, h, w, 3) uint8 images resized to ``size`` (height, width), bilinear."""
+    h, w = size
+    if images.shape[1:3] == (h, w):
+        return images
+    out = np.empty((images.shape[0], h, w, 3), np.uint8)
+    for f in range(images.shape[0]):
+        im = Image.fromarray(images[f]).resize((w, h), Image.Resampling.BILINEAR)
+        out[f] = np.asarray(im)
+    return out
+
+
 def generate(config: SynthConfig | None = None) -> SynthScene:
     """Generate a synthetic scan in memory.
+
+    Every frame is ray-cast once, on the depth pixel grid: depth, instance mask and
+    colour. The colour image is that render resized (bilinear) to ``color_size``, a
+    little soft, like colour frames of real scans.
 
     Parameters
     ----------
@@ -1495,34 +1689,37 @@ def generate(config: SynthConfig | None = None) -> SynthScene:
     table, objects = _room_table(rng, width, depth, height, placed)
     room = np.array([width, depth, height], dtype=np.float32)
     k_color, k_depth = _intrinsics(config)
-    poses = _trajectory(rng, config, table, room, placed, k_depth)
-    rays_c, rays_d = _pixel_rays(k_color), _pixel_rays(k_depth)
+    poses = _trajectory(rng, config, table, room, placed)
+    rays = _pixel_rays(k_depth)
     t_frames = config.frames
-    hc, wc = config.color_size
     hd, wd = config.depth_size
-    colors = np.empty((t_frames, hc, wc, 3), np.uint8)
+    shaded = np.empty((t_frames, hd, wd, 3), np.uint8)
     depths_clean = np.empty((t_frames, hd, wd), np.float32)
     masks = np.empty((t_frames, hd, wd), np.uint16)
-
     for f in range(t_frames):
-        t, pid, rects = _cast(table, room, poses[f], k_color, rays_c)
-        colors[f] = _shade(table, poses[f], rays_c, t, pid, rects)
-        t, pid, _ = _cast(table, room, poses[f], k_depth, rays_d)
+        t, pid, rects = _cast(table, room, poses[f], k_depth, rays)
+        shaded[f] = _shade(table, poses[f], rays, t, pid, rects)
         inst = table.instance[pid]
         masks[f] = inst
         depths_clean[f] = np.where((inst > 0) & np.isfinite(t), t, 0.0)
+    colors = _resize(shaded, config.color_size)
     # Sensor model: noise, blob holes, millimetre quantisation (as the PNG stores it).
     noise_rng = np.random.default_rng([config.seed, 1])
     depths = depths_clean.copy()
     if config.depth_noise > 0:
-        depths += noise_rng.normal(0.0, config.depth_noise, depths.shape).astype(np.float32)
-    for f in range(t_frames):
-        depths[f][_holes(noise_rng, (hd, wd), config.hole_fraction)] = 0.0
+        noise = noise_rng.standard_normal(depths.shape, dtype=np.float32)
+        noise *= np.float32(config.depth_noise)
+        depths += noise
+        del noise
+    depths[_holes(noise_rng, depths.shape, config.hole_fraction)] = 0.0
     depths[depths_clean <= 0] = 0.0
-    depths = (np.clip(np.rint(depths * 1000.0), 0, 65535) / 1000.0).astype(np.float32)
+    np.rint(depths * np.float32(1000.0), out=depths)
+    np.clip(depths, 0, 65535, out=depths)
+    depths *= np.float32(1.0 / 1000.0)
     points, point_colors, point_instance = _fuse(
-        depths_clean, masks, colors, poses, k_depth, k_color, room, config.voxel, len(objects)
+        depths_clean, masks, shaded, poses, k_depth, room, config.voxel, len(objects)
     )
+    del shaded
     n_points = np.bincount(point_instance, minlength=len(objects) + 1)
     for obj in objects:
         obj.n_points = int(n_points[obj.instance])
@@ -1581,13 +1778,19 @@ def write_scene(
     for sub in ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"):
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
     quality = scene.config.jpeg_quality
-    for f in range(scene.poses.shape[0]):
+
+    def write_frame(f: int) -> None:
         Image.fromarray(scene.colors[f]).save(out_dir / "color" / f"{f}.jpg", quality=quality)
         mm = np.rint(scene.depths[f] * 1000.0).astype(np.uint16)
         # Fast zlib level: noisy depth barely compresses better at higher levels.
         Image.fromarray(mm).save(out_dir / "depth" / f"{f}.png", compress_level=1)
         Image.fromarray(scene.masks[f]).save(out_dir / "gt_masks" / f"{f}.png", compress_level=1)
         _savetxt(out_dir / "pose" / f"{f}.txt", scene.poses[f])
+
+    # The encoders release the GIL: threads write frames in parallel (each file's bytes
+    # depend only on its frame, so the output is the same).
+    with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
+        list(pool.map(write_frame, range(scene.poses.shape[0])))
     _savetxt(out_dir / "intrinsic" / "intrinsic_color.txt", _k4(scene.color_intrinsics))
     _savetxt(out_dir / "intrinsic" / "intrinsic_depth.txt", _k4(scene.depth_intrinsics))
     _savetxt(out_dir / "intrinsic" / "extrinsic_color.txt", np.eye(4))

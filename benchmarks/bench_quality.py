@@ -1,0 +1,105 @@
+"""Segmentation quality: class-agnostic AP / AP50 / AP25 per mask provider and method.
+
+    .venv/bin/python benchmarks/bench_quality.py [--scenes synth3,scene0470_00]
+        [--masks oracle,oracle-noisy,sam] [--frame-step 10]
+
+Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
+system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
+views and approximate ground truth). Every scene runs with ``--method paper`` (the
+paper's text) and ``--method re0`` (the default) on the same masks; ``sam`` masks come
+from the on-disk mask cache after the first run, so a rerun costs seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+WORK = Path(tempfile.gettempdir()) / "re0_bench"
+
+
+def scene_dir(name: str) -> Path | None:
+    if name.startswith("synth"):
+        from re0.scene.synth import SynthConfig, write_scene
+
+        seed = int(name[5:] or 0)
+        d = WORK / f"synth_{seed:03d}"
+        if not (d / "gt").exists():
+            write_scene(d, SynthConfig(seed=seed))
+        return d
+    d = SHARED / name
+    return d if d.is_dir() else None
+
+
+def run(scene: Path, masks: str, method: str, frame_step: int) -> dict[str, float]:
+    from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
+    from re0.masks.cache import CachedProvider
+    from re0.masks.providers import make_provider
+    from re0.pipeline import SegmentConfig, segment
+    from re0.scene.scannet import ReadConfig, read_scannet
+
+    cfg = SegmentConfig(method=method)
+    cfg.read = ReadConfig(frame_step=frame_step)
+    cfg.apply_method()
+    sc = read_scannet(scene, cfg.read)
+    prov = make_provider(masks, sc)
+    if masks == "sam":
+        prov = CachedProvider(prov)
+    t0 = time.perf_counter()
+    res = segment(sc, prov, cfg, progress=False)
+    secs = time.perf_counter() - t0
+    gt = read_gt(scene / "gt" / f"{sc.name}.txt")
+    preds = [
+        (res.point_instance == k + 1, 0, float(res.scores[k])) for k in range(res.n_instances)
+    ]
+    ev = evaluate_arrays({sc.name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
+    return {
+        "AP": ev["AP"],
+        "AP50": ev["AP50"],
+        "AP25": ev["AP25"],
+        "instances": res.n_instances,
+        "unassigned": float(np.mean(res.point_instance == 0)),
+        "seconds_3d": res.seconds["project"] + res.seconds["align"] + res.seconds["merge"],
+        "seconds": secs,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scenes", default="synth3,scene0470_00")
+    ap.add_argument("--masks", default="oracle,oracle-noisy,sam")
+    ap.add_argument("--frame-step", type=int, default=10)
+    args = ap.parse_args()
+    head = (
+        f"{'scene':<14}{'masks':<14}{'method':<8}{'AP':>7}{'AP50':>7}{'AP25':>7}"
+        f"{'inst':>6}{'unassigned':>11}{'3D s':>7}{'total s':>8}"
+    )
+    print(f"class-agnostic ScanNet AP, frame step {args.frame_step}")
+    print(head)
+    print("-" * len(head))
+    for name in args.scenes.split(","):
+        d = scene_dir(name)
+        if d is None:
+            print(f"{name}: not found, skipped")
+            continue
+        for masks in args.masks.split(","):
+            for method in ("paper", "re0"):
+                r = run(d, masks, method, args.frame_step)
+                print(
+                    f"{name:<14}{masks:<14}{method:<8}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
+                    f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unassigned']:>11.3f}"
+                    f"{r['seconds_3d']:>7.2f}{r['seconds']:>8.1f}",
+                    flush=True,
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,42 @@
+"""The foundation's acceptance path through the CLI on a synthetic room (seed 3):
+synth -> segment (oracle / oracle-noisy, default frame step) -> eval, class-agnostic."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from re0.cli import main
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("e2e") / "room3"
+    assert main(["synth", str(root), "--seed", "3"]) == 0
+    return root
+
+
+def _segment_eval(room: Path, tmp: Path, *extra: str) -> dict:
+    out = tmp / "out"
+    assert main(["segment", str(room), "--out", str(out), "--quiet", *extra]) == 0
+    js = tmp / "eval.json"
+    assert main(["eval", "--pred", str(out), "--gt", str(room / "gt"), "--agnostic",
+                 "--json", str(js)]) == 0  # fmt: skip
+    return json.loads(js.read_text())
+
+
+def test_oracle_masks_recover_the_instances(room: Path, tmp_path: Path) -> None:
+    res = _segment_eval(room, tmp_path, "--masks", "oracle")
+    assert res["AP"] >= 0.80 and res["AP50"] >= 0.95
+    assert set(res) >= {"AP", "AP50", "AP25", "per_class", "per_scene"}
+    assert res["per_scene"]["room3"]["AP50"] == res["AP50"]
+
+
+def test_noisy_masks_re0_beats_the_paper_rule(room: Path, tmp_path: Path) -> None:
+    re0 = _segment_eval(room, tmp_path / "a", "--masks", "oracle-noisy")
+    paper = _segment_eval(room, tmp_path / "b", "--masks", "oracle-noisy", "--method", "paper")
+    # Measured (docs/quality.md): re0 0.77-0.82 AP50 over noise draws, paper 0.36-0.43.
+    assert re0["AP50"] >= 0.70
+    assert re0["AP50"] >= paper["AP50"] + 0.2
