@@ -56,9 +56,7 @@ def run(scene: Path, masks: str, method: str, frame_step: int) -> dict[str, floa
     res = segment(sc, prov, cfg, progress=False)
     secs = time.perf_counter() - t0
     gt = read_gt(scene / "gt" / f"{sc.name}.txt")
-    preds = [
-        (res.point_instance == k + 1, 0, float(res.scores[k])) for k in range(res.n_instances)
-    ]
+    preds = [(res.point_instance == k + 1, 0, float(res.scores[k])) for k in range(res.n_instances)]
     ev = evaluate_arrays({sc.name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
     return {
         "AP": ev["AP"],

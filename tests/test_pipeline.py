@@ -133,3 +133,11 @@ def test_cli_skippable_frames_warn_and_count(tmp_path: Path, capsys: pytest.Capt
     assert "re0: warning:" in err and "skipped 2 of 4 frames" in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["frames"] == 2 and summary["counts"]["frames_skipped"] == 2
+
+
+@pytest.mark.parametrize("command", ["synth", "segment", "masks", "models", "eval", "demo"])
+def test_every_help_renders(command: str, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    assert "usage: re0 " + command in capsys.readouterr().out

@@ -20,7 +20,7 @@ from re0.scene.synth import (
 )
 from re0.scene.types import SceneError
 
-# Small images keep the suite fast; the trajectory keeps its default 60 frames.
+# Small images keep the suite fast; the trajectory keeps its default 300 frames.
 SMALL = {"color_size": (240, 320), "depth_size": (120, 160)}
 CLASSES_TSV = Path(__file__).resolve().parents[2] / "shared" / "data" / "scannet200_classes.tsv"
 
@@ -97,6 +97,35 @@ def test_every_object_seen_in_several_frames(scene: SynthScene) -> None:
     assert (scene.depths_clean > 0).all()
 
 
+JUMP = 10  # the segmenter's default frame step
+
+
+@pytest.mark.xfail(strict=True, reason="seed 3: a picture and a lamp are in < 3 key frames")
+def test_key_frames_see_every_object(scene: SynthScene) -> None:
+    n = len(scene.objects) + 1
+    pixels = np.stack([np.bincount(m.ravel(), minlength=n) for m in scene.masks[::JUMP]])
+    frames_seen = (pixels >= 20).sum(axis=0)
+    for o in scene.objects:
+        assert frames_seen[o.instance] >= 3, o
+
+
+def test_key_frames_see_the_cloud(scene: SynthScene) -> None:
+    seen = np.zeros(scene.points.shape[0], bool)
+    for f in range(0, len(scene.poses), JUMP):
+        seen[_project(scene, f)[0]] = True
+    assert seen.mean() >= 0.95
+
+
+def test_trajectory_is_a_smooth_video(scene: SynthScene) -> None:
+    poses = scene.poses
+    assert poses.shape[0] == 300
+    step = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    rel = np.einsum("tji,tjk->tik", poses[:-1, :3, :3], poses[1:, :3, :3])
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
+    assert step.mean() < 0.08 and step.max() < 0.25
+    assert np.degrees(np.arccos(cos)).max() < 8.0
+
+
 def test_every_instance_has_points(scene: SynthScene) -> None:
     counts = np.bincount(scene.point_instance, minlength=len(scene.objects) + 1)
     assert counts[0] == 0
@@ -116,7 +145,7 @@ def test_points_lie_in_room(scene: SynthScene) -> None:
 
 def test_projected_points_agree_with_masks(scene: SynthScene) -> None:
     agree = total = 0
-    for f in range(0, len(scene.poses), 3):
+    for f in range(0, len(scene.poses), 15):
         idx, v, u = _project(scene, f)
         assert idx.shape[0] > 1000
         hits = scene.masks[f][v, u] == scene.point_instance[idx]

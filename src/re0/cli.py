@@ -344,6 +344,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from re0.scene.synth import SynthConfig
+
     p = argparse.ArgumentParser(
         prog="re0",
         description="Zero-shot 3D instance segmentation of posed RGB-D scans (RE0).",
@@ -359,7 +361,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("out", type=Path, help="scene folder to write (its name is the scene id)")
     s.add_argument("--seed", type=int, default=0, help="layout and colour seed (default: 0)")
-    s.add_argument("--frames", type=int, default=60, help="camera frames (default: 60)")
+    s.add_argument(
+        "--frames",
+        type=int,
+        default=SynthConfig.frames,
+        help=f"camera frames (default: {SynthConfig.frames})",
+    )
     s.add_argument(
         "--depth-noise",
         type=float,

@@ -39,4 +39,5 @@ def doc(cls: type, name: str, default: object = None) -> str:
     text = field_docs(cls).get(name, "")
     if default is None:
         default = getattr(cls(), name, None)
-    return f"{text} (default: {default})" if text else f"(default: {default})"
+    out = f"{text} (default: {default})" if text else f"(default: {default})"
+    return out.replace("%", "%%")  # argparse %-formats help strings

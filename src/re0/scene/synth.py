@@ -31,7 +31,7 @@ no instance; the trajectory never looks up far enough to see it (it would read 0
 
 Rendering is vectorised over all rays of a frame; Python loops run only over
 primitives (each tested against the rays inside its screen-space bounding box).
-At the defaults a scene takes ~3-4 s to generate and ~0.5 s to write.
+At the defaults (300 frames) a scene takes ~6 s to generate and ~1.5 s to write.
 """
 
 from __future__ import annotations
@@ -187,8 +187,9 @@ class SynthScene:
         Intrinsics of the colour and of the depth images (one camera).
     poses : (T, 4, 4) float64
         Camera-to-world poses.
-    colors : (T, Hc, Wc, 3) uint8
-        Rendered colour images (before JPEG compression).
+    colors : (T, Hd, Wd, 3) uint8
+        Colour renders on the depth pixel grid; :meth:`color_image` resizes one to
+        ``color_size``, as written (before JPEG compression).
     depths : (T, Hd, Wd) float32
         Depth as written: noise, holes and millimetre rounding applied; 0 = invalid.
     depths_clean : (T, Hd, Wd) float32
@@ -219,6 +220,16 @@ class SynthScene:
     point_colors: np.ndarray
     point_instance: np.ndarray
     primitives: int = 0
+
+    def color_image(self, frame: int) -> np.ndarray:
+        """(Hc, Wc, 3) uint8: colour frame ``frame`` at ``color_size`` (bilinear resize of
+        the render; a little soft, like colour frames of real scans)."""
+        hc, wc = self.config.color_size
+        render = self.colors[frame]
+        if render.shape[:2] == (hc, wc):
+            return render
+        im = Image.fromarray(render).resize((wc, hc), Image.Resampling.BILINEAR)
+        return np.asarray(im)
 
     @property
     def instance_class(self) -> np.ndarray:
@@ -1491,33 +1502,33 @@ def _shade(
             parity = sum(np.floor(c / scale).astype(np.int64) for c in uvw)
             pattern -= checker_amp * (np.asarray(parity) & 1)
         shade[idx] = light * pattern
-    out = np.empty((h_img, w_img, 3), np.uint8)
-    pid_all = pid.reshape(-1)
-    for c in range(3):
-        value = table.color[:, c][pid_all] * shade
-        out[..., c] = (
-            (np.clip(value, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).reshape(h_img, w_img)
-        )
-    return out
+    # Base colours scaled to 0..255 (+ 0.5 to round), times the shade, clipped.
+    rgb = table.color[pid.reshape(-1)] * np.float32(255.0)
+    rgb *= shade[:, None]
+    np.clip(rgb, 0.0, 255.0, out=rgb)
+    rgb += np.float32(0.5)
+    return rgb.astype(np.uint8).reshape(h_img, w_img, 3)
 
 
 # --------------------------------------------------------------------------------------
 # Sensor model and fusion
 
 
-def _holes(rng: np.random.Generator, shape: tuple[int, int, int], fraction: float) -> np.ndarray:
+def _holes(rng: np.random.Generator, shape: tuple[int, ...], fraction: float) -> np.ndarray:
     """(T, H, W) bool: per frame, blobs covering ``fraction`` of the pixels (smoothed
-    noise, thresholded at its per-frame quantile)."""
+    noise at half resolution, thresholded at its per-frame quantile, upsampled)."""
     if fraction <= 0:
         return np.zeros(shape, dtype=bool)
     t, h, w = shape
-    sigma = max(h, w) / 80.0  # blobs of a few pixels at 320 x 240, scaling with the image
-    noise = rng.standard_normal(shape, dtype=np.float32)
+    hl, wl = (h + 1) // 2, (w + 1) // 2
+    sigma = max(hl, wl) / 80.0  # blobs of a few pixels at 320 x 240, scaling with the image
+    noise = rng.standard_normal((t, hl, wl), dtype=np.float32)
     noise = ndimage.gaussian_filter(noise, (0.0, sigma, sigma), truncate=3.0)
-    flat = noise.reshape(t, h * w)
-    rank = min(h * w - 1, int(round((1.0 - fraction) * (h * w - 1))))
+    flat = noise.reshape(t, hl * wl)
+    rank = min(hl * wl - 1, int(round((1.0 - fraction) * (hl * wl - 1))))
     threshold = np.partition(flat, rank, axis=1)[:, rank : rank + 1]
-    return (flat > threshold).reshape(shape)
+    low = (flat > threshold).reshape(t, hl, wl)
+    return low.repeat(2, axis=1).repeat(2, axis=2)[:, :h, :w]
 
 
 def _fuse(
@@ -1649,18 +1660,6 @@ def _fuse(
 # Public API
 
 
-def _resize(images: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(T, h, w, 3) uint8 images resized to ``size`` (height, width), bilinear."""
-    h, w = size
-    if images.shape[1:3] == (h, w):
-        return images
-    out = np.empty((images.shape[0], h, w, 3), np.uint8)
-    for f in range(images.shape[0]):
-        im = Image.fromarray(images[f]).resize((w, h), Image.Resampling.BILINEAR)
-        out[f] = np.asarray(im)
-    return out
-
-
 def generate(config: SynthConfig | None = None) -> SynthScene:
     """Generate a synthetic scan in memory.
 
@@ -1693,33 +1692,41 @@ def generate(config: SynthConfig | None = None) -> SynthScene:
     rays = _pixel_rays(k_depth)
     t_frames = config.frames
     hd, wd = config.depth_size
-    shaded = np.empty((t_frames, hd, wd, 3), np.uint8)
+    colors = np.empty((t_frames, hd, wd, 3), np.uint8)
     depths_clean = np.empty((t_frames, hd, wd), np.float32)
     masks = np.empty((t_frames, hd, wd), np.uint16)
-    for f in range(t_frames):
+
+    def render(f: int) -> None:
         t, pid, rects = _cast(table, room, poses[f], k_depth, rays)
-        shaded[f] = _shade(table, poses[f], rays, t, pid, rects)
+        colors[f] = _shade(table, poses[f], rays, t, pid, rects)
         inst = table.instance[pid]
         masks[f] = inst
         depths_clean[f] = np.where((inst > 0) & np.isfinite(t), t, 0.0)
-    colors = _resize(shaded, config.color_size)
-    # Sensor model: noise, blob holes, millimetre quantisation (as the PNG stores it).
+
+    for f in range(t_frames):  # (threads do not help: the loops over primitives hold the GIL)
+        render(f)
+    # Sensor model: noise, blob holes, millimetre quantisation (as the PNG stores it),
+    # in chunks of frames (small temporaries).
     noise_rng = np.random.default_rng([config.seed, 1])
-    depths = depths_clean.copy()
-    if config.depth_noise > 0:
-        noise = noise_rng.standard_normal(depths.shape, dtype=np.float32)
-        noise *= np.float32(config.depth_noise)
-        depths += noise
-        del noise
-    depths[_holes(noise_rng, depths.shape, config.hole_fraction)] = 0.0
-    depths[depths_clean <= 0] = 0.0
-    np.rint(depths * np.float32(1000.0), out=depths)
-    np.clip(depths, 0, 65535, out=depths)
-    depths *= np.float32(1.0 / 1000.0)
+    depths = np.empty_like(depths_clean)
+    chunk = 16
+    for f0 in range(0, t_frames, chunk):
+        clean = depths_clean[f0 : f0 + chunk]
+        d = depths[f0 : f0 + chunk]
+        if config.depth_noise > 0:
+            noise_rng.standard_normal(d.shape, dtype=np.float32, out=d)
+            d *= np.float32(config.depth_noise)
+            d += clean
+        else:
+            d[...] = clean
+        d[_holes(noise_rng, d.shape, config.hole_fraction) | (clean <= 0)] = 0.0
+        d *= np.float32(1000.0)
+        np.rint(d, out=d)
+        np.clip(d, 0, 65535, out=d)
+        d *= np.float32(1.0 / 1000.0)
     points, point_colors, point_instance = _fuse(
-        depths_clean, masks, shaded, poses, k_depth, room, config.voxel, len(objects)
+        depths_clean, masks, colors, poses, k_depth, room, config.voxel, len(objects)
     )
-    del shaded
     n_points = np.bincount(point_instance, minlength=len(objects) + 1)
     for obj in objects:
         obj.n_points = int(n_points[obj.instance])
@@ -1780,7 +1787,8 @@ def write_scene(
     quality = scene.config.jpeg_quality
 
     def write_frame(f: int) -> None:
-        Image.fromarray(scene.colors[f]).save(out_dir / "color" / f"{f}.jpg", quality=quality)
+        color = Image.fromarray(scene.color_image(f))
+        color.save(out_dir / "color" / f"{f}.jpg", quality=quality)
         mm = np.rint(scene.depths[f] * 1000.0).astype(np.uint16)
         # Fast zlib level: noisy depth barely compresses better at higher levels.
         Image.fromarray(mm).save(out_dir / "depth" / f"{f}.png", compress_level=1)

@@ -1,0 +1,75 @@
+"""How well a mask provider recovers ground-truth instance images, per scene.
+
+    .venv/bin/python benchmarks/bench_mask_recall.py [--scenes synth3,scene0470_00]
+        [--masks sam] [--frame-step 10]
+
+For every frame at the frame step, each ground-truth instance that covers at least 1 %
+of the frame counts as recovered when one predicted mask overlaps it with IoU >= 0.5.
+Prints, per scene, the share recovered, the median best IoU, and masks per frame.
+Scenes: synthetic rooms (``synthS``) and ../shared/data scenes with ``gt_masks/``.
+Masks come from the on-disk mask cache when present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+from bench_quality import scene_dir
+
+
+def best_ious(gt: np.ndarray, pred: np.ndarray, min_frac: float) -> np.ndarray:
+    """Best IoU of each GT instance covering >= ``min_frac`` of the frame (vectorised)."""
+    g = gt.ravel().astype(np.int64)
+    p = pred.ravel().astype(np.int64)
+    ng, npred = int(g.max()) + 1, int(p.max()) + 1
+    inter = np.bincount(g * npred + p, minlength=ng * npred).reshape(ng, npred)
+    gs, ps = inter.sum(1), inter.sum(0)
+    iou = inter / np.maximum(gs[:, None] + ps[None, :] - inter, 1)
+    iou[:, 0] = 0.0  # background is no mask
+    big = np.flatnonzero(gs >= min_frac * g.size)
+    big = big[big > 0]
+    return iou[big].max(axis=1) if iou.shape[1] > 1 else np.zeros(big.size)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--scenes", default="synth3,scene0470_00")
+    ap.add_argument("--masks", default="sam")
+    ap.add_argument("--frame-step", type=int, default=10)
+    args = ap.parse_args()
+
+    from re0.masks.cache import CachedProvider
+    from re0.masks.providers import OracleProvider, make_provider
+    from re0.pipeline import predict_frames
+    from re0.scene.scannet import ReadConfig, read_scannet
+
+    print(f"masks {args.masks}, frame step {args.frame_step}, GT instances >= 1% of a frame")
+    head = (
+        f"{'scene':<14}{'frames':>7}{'GT inst':>8}{'IoU>=.5':>9}{'median IoU':>11}{'masks/fr':>9}"
+    )
+    print(head)
+    print("-" * len(head))
+    for name in args.scenes.split(","):
+        d = scene_dir(name)
+        if d is None or not (d / "gt_masks").is_dir():
+            print(f"{name}: no gt_masks, skipped")
+            continue
+        sc = read_scannet(d, ReadConfig(frame_step=args.frame_step))
+        oracle = OracleProvider(sc)
+        prov = CachedProvider(make_provider(args.masks, sc))
+        ious, n_masks = [], []
+        for frame, labels in predict_frames(sc, prov):
+            ious.append(best_ious(oracle(frame), labels, 0.01))
+            n_masks.append(len(np.unique(labels[labels > 0])))
+        allv = np.concatenate(ious)
+        print(
+            f"{name:<14}{len(n_masks):>7d}{allv.size:>8d}{np.mean(allv >= 0.5):>9.3f}"
+            f"{np.median(allv):>11.3f}{np.mean(n_masks):>9.1f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
