@@ -336,7 +336,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for spec, n, ap, ap50, ap25, secs, out in rows:
         print(f"{spec:<14} {n:>9d} {ap:>6.3f} {ap50:>6.3f} {ap25:>6.3f} {secs:>8.1f}  {out}")
     print(f"\nscene: {scene_dir}   ground truth: {scene_dir / 'gt'}")
-    print(f"look at the result: {rows[-1][6]}/{scene_dir.name}_instances.ply (any PLY viewer)")
+    print(f"look at the result: {rows[-1][6]}/{scene_dir.name}_topdown.png (top-down view), {scene_dir.name}_instances.ply (any PLY viewer)")
     return 0
 
 

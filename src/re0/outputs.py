@@ -43,6 +43,61 @@ def instance_colors(n: int, seed: int = 0) -> np.ndarray:
     return (out * 255).round().astype(np.uint8)
 
 
+def topdown_png(
+    points: np.ndarray,
+    colors: np.ndarray,
+    size: int = 800,
+    z_max: float | None = None,
+    cell: float = 0.025,
+) -> bytes:
+    """A top-down quick look: each pixel shows the highest point above it.
+
+    Parameters
+    ----------
+    points : (N, 3) float32, z up
+    colors : (N, 3) uint8
+    size : int
+        Longer image side in pixels, at least (cells are upscaled by an integer factor).
+    z_max : float, optional
+        Points above this height are left out (a ceiling would hide the room); default:
+        the 95th percentile of z plus 5 cm.
+    cell : float
+        Metres per cell: about the point spacing of a fused scan, so surfaces come out
+        solid rather than as dots.
+
+    Returns
+    -------
+    bytes
+        A PNG image.
+    """
+    from PIL import Image
+
+    if points.shape[0] == 0:
+        img = np.full((size, size, 3), 255, np.uint8)
+    else:
+        z = points[:, 2]
+        top = float(np.percentile(z, 95)) + 0.05 if z_max is None else z_max
+        keep = z <= top
+        p, c = points[keep], colors[keep]
+        lo, hi = p[:, :2].min(axis=0), p[:, :2].max(axis=0)
+        scale = 1.0 / cell
+        w, h = (np.ceil((hi - lo) * scale).astype(int) + 1).tolist()
+        col = ((p[:, 0] - lo[0]) * scale).astype(np.int64)
+        row = ((hi[1] - p[:, 1]) * scale).astype(np.int64)  # north up
+        pix = row * w + col
+        # Sort by pixel, then height: the last entry per pixel is its highest point.
+        order = np.lexsort((p[:, 2], pix))
+        last = np.r_[pix[order][1:] != pix[order][:-1], True]
+        img = np.full((h * w, 3), 255, np.uint8)
+        img[pix[order][last]] = c[order][last]
+        img = img.reshape(h, w, 3)
+        rep = max(1, size // max(h, w))
+        img = np.repeat(np.repeat(img, rep, axis=0), rep, axis=1)
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="PNG")
+    return buf.getvalue()
+
+
 def mask_file_bytes(mask: np.ndarray) -> bytes:
     """A ScanNet ``pred_mask`` file: one ``0``/``1`` line per point, built without a loop."""
     buf = np.empty((mask.size, 2), dtype=np.uint8)
@@ -132,6 +187,8 @@ def write_segmentation(
         colors = instance_colors(k)[point_instance]
         write_ply(stage / f"{scene_name}_instances.ply", points, colors)
         names["ply"] = out / f"{scene_name}_instances.ply"
+        _write_bytes(stage / f"{scene_name}_topdown.png", topdown_png(points, colors))
+        names["topdown"] = out / f"{scene_name}_topdown.png"
         summary = dict(summary)
         summary["outputs"] = {key: str(p) for key, p in names.items()}
         _write_bytes(stage / "summary.json", json.dumps(summary, indent=2).encode())

@@ -44,8 +44,14 @@ class MergeConfig:
     """...and at least this many such frames."""
 
     k_seen: float = 0.1
-    """For the consensus count, a frame shows two instances apart when both have more
-    than this share of their points visible and their best masks differ."""
+    """With view consensus, an instance counts as seen on a frame when more than this
+    share of its points is visible there (or ``min_seen_points``); seen and clean on
+    one mask is evidence for a merge, seen on different masks evidence against."""
+
+    min_seen_points: int = 200
+    """...or when at least this many of its points are visible: two large fragments of
+    a floor are rarely both 10 % visible in one frame, yet 200 points on one mask in
+    both is plenty of evidence."""
 
     mutual_best: bool = True
     """Merge per iteration only pairs that are each other's best partner, then recount:
@@ -220,6 +226,10 @@ def frame_table(labels: np.ndarray, obs: list[FrameObservation]) -> InstanceFram
     return _table(t, np.arange(len(ids)), n_points, ids)
 
 
+def _seen(tab: InstanceFrameTable, cfg: MergeConfig) -> np.ndarray:
+    return (tab.alpha > min(cfg.k_proj, cfg.k_seen)) | (tab.visible >= cfg.min_seen_points)
+
+
 def _frames_apart(
     tab: InstanceFrameTable, cfg: MergeConfig, a: np.ndarray, b: np.ndarray
 ) -> np.ndarray:
@@ -228,7 +238,7 @@ def _frames_apart(
     *valid* together, so counting only valid frames would leave one noisy frame as the
     whole evidence."""
     n_r = len(tab.n_points)
-    seen = (tab.alpha > cfg.k_seen) & (tab.best_mask > 0)
+    seen = _seen(tab, cfg) & (tab.best_mask > 0)
     f, r, j = tab.frame[seen], tab.inst[seen], tab.best_mask[seen]
     ones = np.ones(f.size, np.int32)
     n_f = int(f.max(initial=0)) + 1
@@ -245,10 +255,10 @@ def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray,
     """Pairs of merged-instance ids that the rule says to merge."""
     n_r = len(tab.n_points)
     # With view consensus the evidence against a merge is counted too, so a smaller
-    # visible share (k_seen) may count as evidence for it: fragments of a floor or a
-    # wall are rarely 40 % visible in the same frame.
-    k_valid = cfg.k_proj if cfg.min_support_ratio <= 0 else min(cfg.k_proj, cfg.k_seen)
-    clean = (tab.alpha > k_valid) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
+    # visible share may count as evidence for it: fragments of a floor or a wall are
+    # rarely 40 % visible in the same frame.
+    valid = tab.alpha > cfg.k_proj if cfg.min_support_ratio <= 0 else _seen(tab, cfg)
+    clean = valid & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
     f, r, j = tab.frame[clean], tab.inst[clean], tab.best_mask[clean]
     if f.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
