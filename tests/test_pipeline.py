@@ -84,6 +84,10 @@ def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFi
     assert {"read", "masks", "project", "align", "merge"} <= set(summary["seconds"])
     assert summary["config"]["merge"]["k_proj"] == 0.4
     assert (out / "p_instances.ply").stat().st_size > 0
+    from PIL import Image
+
+    look = np.asarray(Image.open(out / "p_topdown.png"))
+    assert look.ndim == 3 and len(np.unique(look.reshape(-1, 3), axis=0)) >= 3  # 2 + bg
     assert not [p for p in out.iterdir() if p.name.startswith(".re0")]
 
 

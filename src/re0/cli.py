@@ -167,7 +167,9 @@ def cached(provider: Any, spec: str, no_cache: bool) -> Any:
     return CachedProvider(provider, enabled=not no_cache)
 
 
-def run_segment(scene_dir: Path, out: Path, args: argparse.Namespace) -> dict[str, Any]:
+def run_segment(
+    scene_dir: Path, out: Path, args: argparse.Namespace, fingerprint: str | None = None
+) -> dict[str, Any]:
     """Read, segment and write one scene; returns the summary."""
     from re0.masks.providers import make_provider
     from re0.outputs import prepare_out_dir, write_segmentation
@@ -195,6 +197,7 @@ def run_segment(scene_dir: Path, out: Path, args: argparse.Namespace) -> dict[st
         "seconds": seconds,
         "config": cfg.to_dict(),
         "skipped_frames": {str(k): v for k, v in scene.skipped.items()},
+        "fingerprint": fingerprint,
     }
     write_segmentation(
         out,
@@ -223,6 +226,63 @@ def cmd_segment(args: argparse.Namespace) -> int:
         f"{summary['scene']}_instances.ply, summary.json)"
     )
     return 0
+
+
+# --------------------------------------------------------------------------- batch
+
+# Options that do not change a scene's result (they stay out of its fingerprint).
+BATCH_ONLY = (
+    "root", "out", "workers", "ray_address", "gt", "func", "command",
+    "agnostic", "label_mode", "include_wall_floor", "quiet",
+)  # fmt: skip
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from re0.batch import BatchConfig, find_scenes, format_status, run_batch
+
+    scenes = find_scenes(args.root)
+    from re0.outputs import prepare_out_dir
+
+    out_root = prepare_out_dir(args.out)
+    options = {k: v for k, v in vars(args).items() if k not in BATCH_ONLY}
+    options["quiet"] = True
+    if options.get("masks") is None:
+        options["masks"] = default_masks()  # decided once, so every scene uses the same
+
+    def progress(done: int, running: int, failed: int, total: int) -> None:
+        if not args.quiet:
+            print(f"re0 batch: {done} done, {running} running, {failed} failed, of {total}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    cfg = BatchConfig(workers=args.workers, ray_address=args.ray_address)
+    results = run_batch(scenes, out_root, options, cfg, progress)
+    print(format_status(results))
+    ok = [r for r in results if r.status != "failed"]
+    if args.gt is not None and ok:
+        result = evaluate_batch(ok, args.gt, eval_config(args))
+        from re0.evaluate.scannet import format_table
+        from re0.outputs import _write_bytes
+
+        print(format_table(result))
+        tmp = out_root / ".eval.json.tmp"
+        _write_bytes(tmp, json.dumps(result, indent=2).encode())
+        tmp.replace(out_root / "eval.json")
+        print(f"evaluation of {len(ok)} scenes written to {out_root / 'eval.json'}")
+    return 1 if len(ok) < len(results) else 0
+
+
+def evaluate_batch(ok: list[Any], gt_root: Path, config: Any) -> dict[str, Any]:
+    """Pooled and per-scene evaluation of the finished scenes of a batch."""
+    from re0.evaluate.scannet import evaluate_arrays, read_gt, read_predictions
+
+    scenes = {}
+    for r in ok:
+        gt_file = gt_root / f"{r.scene}.txt"
+        if not gt_file.exists():
+            gt_file = gt_root / r.scene / "gt" / f"{r.scene}.txt"
+        gt = read_gt(gt_file)
+        scenes[r.scene] = (gt, read_predictions(Path(r.out) / f"{r.scene}.txt", gt.size))
+    return evaluate_arrays(scenes, config)
 
 
 # --------------------------------------------------------------------------- masks
@@ -336,7 +396,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for spec, n, ap, ap50, ap25, secs, out in rows:
         print(f"{spec:<14} {n:>9d} {ap:>6.3f} {ap50:>6.3f} {ap25:>6.3f} {secs:>8.1f}  {out}")
     print(f"\nscene: {scene_dir}   ground truth: {scene_dir / 'gt'}")
-    print(f"look at the result: {rows[-1][6]}/{scene_dir.name}_topdown.png (top-down view), {scene_dir.name}_instances.ply (any PLY viewer)")
+    look = rows[-1][6]
+    print(f"look at the result: {look}/{scene_dir.name}_topdown.png (top-down view),")
+    print(f"                    {look}/{scene_dir.name}_instances.ply (any PLY viewer)")
     return 0
 
 
@@ -391,6 +453,30 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="output folder")
     add_segment_options(s)
     s.set_defaults(func=cmd_segment)
+
+    s = sub.add_parser(
+        "batch",
+        help="segment every scene folder under ROOT (Ray tasks, resumable)",
+        description="Segment every scene folder under ROOT into OUTROOT/<scene>/ as Ray "
+        "tasks. Scenes already done with the same inputs and options are skipped "
+        "(status 'cached'); a failing scene is reported and the others go on; the exit "
+        "status is 1 when any scene failed. All options of 're0 segment' apply.",
+    )
+    s.add_argument("root", type=Path, help="folder whose subfolders are scenes")
+    s.add_argument("--out", type=Path, required=True, help="output root (one folder per scene)")
+    s.add_argument("--workers", type=int, default=0,
+                   help="scenes at once (default: one per CPU core)")  # fmt: skip
+    s.add_argument("--ray-address", default=None,
+                   help="join an existing Ray cluster (default: a local Ray instance)")  # fmt: skip
+    s.add_argument("--gt", type=Path, default=None,
+                   help="ground truth: a folder of <scene>.txt (or ROOT itself, with "
+                   "<scene>/gt/<scene>.txt); writes OUTROOT/eval.json")  # fmt: skip
+    s.add_argument("--agnostic", action="store_true", help="class-agnostic evaluation")
+    s.add_argument("--label-mode", choices=["pred", "agnostic", "gt"], default=None,
+                   help="see re0 eval")  # fmt: skip
+    s.add_argument("--include-wall-floor", action="store_true", help="see re0 eval")
+    add_segment_options(s)
+    s.set_defaults(func=cmd_batch)
 
     s = sub.add_parser(
         "masks",

@@ -106,6 +106,23 @@ def mask_file_bytes(mask: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """An ``.npz`` (deflated zip of ``.npy`` members) that ``np.load`` reads, byte-identical
+    for identical arrays: ``np.savez_compressed`` stamps each member with the current time,
+    which would make reruns differ."""
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            member = io.BytesIO()
+            np.save(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
+
+
 def _write_bytes(path: Path, data: bytes) -> None:
     with open(path, "wb") as fh:
         fh.write(data)
@@ -158,21 +175,22 @@ def write_segmentation(
         Contents of ``summary.json`` (paths written are added).
     """
     out = prepare_out_dir(out)
+    # Staging folders of a run that was killed: never part of the outputs, so remove.
+    for stale in [*out.glob(".re0-stage-*"), *out.glob(".re0-old-*")]:
+        shutil.rmtree(stale, ignore_errors=True)
     k = int(scores.shape[0])
     lab = np.zeros(k, np.int64) if labels is None else np.asarray(labels, np.int64)
     stage = Path(tempfile.mkdtemp(prefix=".re0-stage-", dir=out))
     try:
         names: dict[str, Path] = {}
         # instances.npz
-        buf = io.BytesIO()
-        payload: dict[str, Any] = {
+        payload: dict[str, np.ndarray] = {
             "point_instance": point_instance.astype(np.int32),
             "scores": scores.astype(np.float32),
             "labels": lab.astype(np.int32),
             **arrays,
         }
-        np.savez_compressed(buf, **payload)
-        _write_bytes(stage / "instances.npz", buf.getvalue())
+        _write_bytes(stage / "instances.npz", npz_bytes(payload))
         names["npz"] = out / "instances.npz"
         # ScanNet submission: <scene>.txt + pred_mask/<scene>_<k>.txt
         (stage / "pred_mask").mkdir()

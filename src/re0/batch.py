@@ -1,0 +1,194 @@
+"""``re0 batch``: many scenes as Ray tasks, resumable, one failure never stops the rest.
+
+Every scene folder under ROOT is one task that runs exactly what ``re0 segment`` runs,
+into ``OUTROOT/<scene>/``. A scene whose ``summary.json`` carries the same fingerprint
+(inputs' names, sizes and modification times, the full config, the re0 version) is
+skipped: its status is ``cached`` and it costs no computation. Masks of model-backed
+providers come from the on-disk mask cache, so a rerun after a crash recomputes only
+the 3D stages of the scenes that had not finished. Outputs are committed atomically per
+scene (``re0.outputs``), so a killed run leaves every scene either done or untouched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from re0 import __version__
+from re0.scene.types import SceneError
+
+
+@dataclass
+class BatchConfig:
+    """How scenes are spread over workers."""
+
+    workers: int = 0
+    """Scenes processed at once; 0 = one per CPU core."""
+
+    ray_address: str | None = None
+    """Address of an existing Ray cluster (``ray start --head`` prints it); None starts
+    a local Ray instance sized for this machine."""
+
+    object_store_mb: int = 0
+    """Ray object store size in MiB for a local instance; 0 = 10 % of RAM, at most 2 GiB.
+    Scenes pass only paths and small status records through it."""
+
+
+@dataclass
+class SceneStatus:
+    """Outcome of one scene."""
+
+    scene: str
+    status: str  # "done", "cached" or "failed"
+    seconds: float = 0.0
+    instances: int = 0
+    error: str = ""
+    out: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def find_scenes(root: Path) -> list[Path]:
+    """Scene folders directly under ``root`` (those with a ``color/`` folder), sorted."""
+    if not root.is_dir():
+        raise SceneError(f"{root}: not a folder")
+    scenes = sorted(p for p in root.iterdir() if p.is_dir() and (p / "color").is_dir())
+    if not scenes:
+        raise SceneError(f"{root}: no scene folders (each needs a color/ folder)")
+    return scenes
+
+
+def fingerprint(scene_dir: Path, options: dict[str, Any]) -> str:
+    """Hash of what a scene's result depends on: input files (name, size, mtime), the
+    options, the re0 version. Cheap: no file contents are read."""
+    h = hashlib.sha256()
+    h.update(__version__.encode())
+    h.update(json.dumps(options, sort_keys=True, default=str).encode())
+    for dirpath, dirnames, filenames in os.walk(scene_dir):
+        dirnames.sort()
+        for name in sorted(filenames):
+            p = Path(dirpath) / name
+            st = p.stat()
+            h.update(f"{p.relative_to(scene_dir)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:32]
+
+
+def _is_done(out: Path, fp: str) -> dict[str, Any] | None:
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if summary.get("fingerprint") != fp:
+        return None
+    if not all(Path(p).exists() for p in summary.get("outputs", {}).values()):
+        return None
+    return dict(summary)
+
+
+def process_scene(scene_dir: Path, out: Path, options: dict[str, Any]) -> SceneStatus:
+    """Segment one scene (or find it done); never raises for a bad scene."""
+    from re0.cli import run_segment
+
+    name = scene_dir.name
+    t0 = time.perf_counter()
+    try:
+        fp = fingerprint(scene_dir, options)
+        done = _is_done(out, fp)
+        if done is not None:
+            return SceneStatus(name, "cached", 0.0, done["counts"]["instances"], out=str(out))
+        args = argparse.Namespace(**options)
+        summary = run_segment(scene_dir, out, args, fingerprint=fp)
+        return SceneStatus(
+            name, "done", time.perf_counter() - t0, summary["counts"]["instances"], out=str(out)
+        )
+    except SceneError as err:
+        return SceneStatus(name, "failed", time.perf_counter() - t0, error=str(err))
+    except Exception as err:  # noqa: BLE001 - isolate any failure of one scene
+        return SceneStatus(
+            name, "failed", time.perf_counter() - t0, error=f"{type(err).__name__}: {err}"
+        )
+
+
+def _ray_init(cfg: BatchConfig, workers: int) -> Any:
+    import ray
+
+    if cfg.ray_address:
+        ray.init(address=cfg.ray_address, log_to_driver=False)
+    else:
+        store = cfg.object_store_mb * 2**20
+        if store <= 0:
+            total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+            store = int(min(2 * 2**30, max(100 * 2**20, 0.1 * total)))
+        ray.init(
+            num_cpus=workers,
+            object_store_memory=store,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
+    return ray
+
+
+def run_batch(
+    scenes: list[Path],
+    out_root: Path,
+    options: dict[str, Any],
+    cfg: BatchConfig,
+    progress: Any = None,
+) -> list[SceneStatus]:
+    """Process scenes as Ray tasks (or in this process when one worker suffices).
+
+    ``progress(done, running, failed, total)`` is called whenever a scene finishes.
+    """
+    workers = cfg.workers or os.cpu_count() or 1
+    workers = min(workers, len(scenes)) if not cfg.ray_address else workers
+    results: list[SceneStatus] = []
+    total = len(scenes)
+
+    def report() -> None:
+        if progress is not None:
+            failed = sum(r.status == "failed" for r in results)
+            running = min(workers, total - len(results))
+            progress(len(results) - failed, running, failed, total)
+
+    if workers <= 1 and not cfg.ray_address:
+        for s in scenes:
+            results.append(process_scene(s, out_root / s.name, options))
+            report()
+        return results
+
+    ray = _ray_init(cfg, workers)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(process_scene)
+        pending = [task.remote(s, out_root / s.name, options) for s in scenes]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                try:
+                    results.append(ray.get(ref))
+                except Exception as err:  # noqa: BLE001 - a worker died (OOM, kill)
+                    results.append(SceneStatus("?", "failed", error=f"worker lost: {err}"))
+            report()
+    finally:
+        ray.shutdown()
+    order = {s.name: i for i, s in enumerate(scenes)}
+    return sorted(results, key=lambda r: order.get(r.scene, len(order)))
+
+
+def format_status(results: list[SceneStatus]) -> str:
+    """A table of scenes with their status, instances, seconds and errors."""
+    lines = [f"{'scene':<24}{'status':<8}{'instances':>10}{'seconds':>9}  error"]
+    lines.append("-" * 60)
+    for r in results:
+        lines.append(f"{r.scene:<24}{r.status:<8}{r.instances:>10d}{r.seconds:>9.1f}  {r.error}")
+    n = {s: sum(r.status == s for r in results) for s in ("done", "cached", "failed")}
+    lines.append(
+        f"{len(results)} scenes: {n['done']} computed, {n['cached']} cached (unchanged "
+        f"inputs and options: nothing recomputed), {n['failed']} failed"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,97 @@
+"""re0 batch (Ray, resumable, isolated failures), SIGKILL-and-rerun, determinism."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from re0.cli import main
+from re0.scene.synth import SynthConfig, write_scene
+
+SMALL = {"frames": 60, "color_size": (120, 160), "depth_size": (60, 80)}
+SEG = ["--masks", "oracle", "--frame-step", "3", "--size", "60x80", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    r = tmp_path_factory.mktemp("batch")
+    for seed in (1, 2, 3):
+        write_scene(r / f"room{seed}", SynthConfig(seed=seed, **SMALL))  # type: ignore[arg-type]
+    bad = r / "broken"
+    write_scene(bad, SynthConfig(seed=4, **SMALL))  # type: ignore[arg-type]
+    (bad / "depth" / "30.png").write_bytes(b"\x89PNG truncated")
+    return r
+
+
+def _outputs(out: Path, scene: str) -> list[Path]:
+    return [out / "instances.npz", out / f"{scene}.txt", out / f"{scene}_instances.ply",
+            *sorted((out / "pred_mask").iterdir())]  # fmt: skip
+
+
+def test_batch_isolates_failures_then_skips_finished(
+    root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "out"
+    argv = ["batch", str(root), "--out", str(out), "--workers", "2", *SEG,
+            "--gt", str(root), "--agnostic"]  # fmt: skip
+    assert main(argv) == 1  # one scene failed
+    text = capsys.readouterr().out
+    assert "broken" in text and "depth/30.png" in text and "3 computed" in text
+    ev = json.loads((out / "eval.json").read_text())
+    assert sorted(ev["per_scene"]) == ["room1", "room2", "room3"]
+    assert ev["AP50"] > 0.8
+    stamp = (out / "room1" / "instances.npz").stat().st_mtime_ns
+    assert main(argv) == 1
+    text = capsys.readouterr().out
+    assert "0 computed, 3 cached" in text
+    assert (out / "room1" / "instances.npz").stat().st_mtime_ns == stamp
+
+
+def test_one_worker_and_two_give_identical_bytes(root: Path, tmp_path: Path) -> None:
+    good = tmp_path / "good"
+    good.mkdir()
+    for s in ("room1", "room2"):
+        os.symlink(root / s, good / s)
+    assert main(["batch", str(good), "--out", str(tmp_path / "a"), "--workers", "1", *SEG]) == 0
+    assert main(["batch", str(good), "--out", str(tmp_path / "b"), "--workers", "2", *SEG]) == 0
+    for s in ("room1", "room2"):
+        for fa in _outputs(tmp_path / "a" / s, s):
+            fb = tmp_path / "b" / s / fa.relative_to(tmp_path / "a" / s)
+            assert filecmp.cmp(fa, fb, shallow=False), fa.name
+
+
+def test_sigkill_at_any_point_then_rerun_gives_identical_outputs(
+    root: Path, tmp_path: Path
+) -> None:
+    scene = root / "room2"
+    cmd = [sys.executable, "-m", "re0.cli", "segment", str(scene), *SEG]
+    ref = tmp_path / "ref"
+    subprocess.run([*cmd, "--out", str(ref)], check=True, capture_output=True)
+    t_full = json.loads((ref / "summary.json").read_text())["seconds"]
+    total = sum(t_full.values()) + 1.0  # interpreter start-up
+    for k, frac in enumerate((0.15, 0.45, 0.75, 0.95)):
+        out = tmp_path / f"run{k}"
+        proc = subprocess.Popen([*cmd, "--out", str(out)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)  # fmt: skip
+        time.sleep(frac * total)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        # Whatever the moment: either a complete, consistent set or no summary at all.
+        if (out / "summary.json").exists():
+            for f in _outputs(out, "room2"):
+                assert filecmp.cmp(f, ref / f.relative_to(out), shallow=False)
+        else:
+            assert not (out / "instances.npz").exists() or np.load(out / "instances.npz")
+        subprocess.run([*cmd, "--out", str(out)], check=True, capture_output=True)
+        for f in _outputs(ref, "room2"):
+            assert filecmp.cmp(f, out / f.relative_to(ref), shallow=False), f.name
+        assert not [p for p in out.iterdir() if p.name.startswith(".re0-")]
