@@ -145,3 +145,47 @@ def test_every_help_renders(command: str, capsys: pytest.CaptureFixture) -> None
         main([command, "--help"])
     assert exc.value.code == 0
     assert "usage: re0 " + command in capsys.readouterr().out
+
+
+def test_full_disk_leaves_previous_outputs_intact(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    import errno
+
+    import re0.outputs as outputs
+
+    root = plane_scene(tmp_path / "p", frames=3)
+    out = tmp_path / "out"
+    argv = ["segment", str(root), "--out", str(out), "--masks", "oracle", "--frame-step", "1",
+            "--size", "24x32", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    real = outputs._write_bytes
+    calls = {"n": 0}
+
+    def failing(path: Path, data: bytes) -> None:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(path, data)
+
+    monkeypatch.setattr(outputs, "_write_bytes", failing)
+    assert main([*argv[:-1], "--min-points", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "No space left on device" in err[-1] and str(out) in err[-1]
+    after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert after == before  # the old set, untouched; no staging folder left
+    assert not [p for p in out.iterdir() if p.name.startswith(".re0-")]
+
+
+def test_point_cloud_with_nans_or_no_points(tmp_path: Path) -> None:
+    from re0.scene.ply import write_ply
+
+    root = plane_scene(tmp_path / "p", frames=2)
+    ply = root / "p_vh_clean_2.ply"
+    write_ply(ply, np.array([[0, 0, np.nan]], np.float32), np.zeros((1, 3), np.uint8))
+    with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
+        read_scannet(root)
+    write_ply(ply, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
+    with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
+        read_scannet(root)

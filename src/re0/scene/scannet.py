@@ -87,13 +87,16 @@ def read_intrinsics(path: Path, width: int, height: int) -> Intrinsics:
     return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), width, height)
 
 
-def _image_size(path: Path) -> tuple[int, int]:
+def image_size(path: Path) -> tuple[int, int]:
     """(width, height) from the image header, without decoding pixels."""
     try:
         with Image.open(path) as im:
             return im.size
     except (OSError, UnidentifiedImageError) as err:
         raise SceneError(f"{path}: not a readable image") from err
+
+
+_image_size = image_size  # the former private name
 
 
 def _numeric_stems(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
@@ -125,6 +128,17 @@ def find_point_cloud(root: Path, name: str, ply: str | None = None) -> Path:
         raise SceneError(f"{root}: no .ply point cloud in the scene folder")
     names = ", ".join(q.name for q in cands)
     raise SceneError(f"{root}: several .ply files ({names}); say which with --ply")
+
+
+def point_cloud_or_none(root: Path, name: str, ply: str | None = None) -> Path | None:
+    """Like :func:`find_point_cloud`, but None when the folder simply has no cloud.
+
+    A named ``ply`` that is missing, or several candidates, are still errors: only the
+    mesh-free case (nothing to pick from) is left for the caller to fuse.
+    """
+    if ply is None and not any(not q.name.endswith(".labels.ply") for q in root.glob("*.ply")):
+        return None
+    return find_point_cloud(root, name, ply)
 
 
 def color_to_depth_affine(color: Intrinsics, proc: Intrinsics) -> tuple[float, ...]:
@@ -184,10 +198,78 @@ def load_color(path: Path, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarra
         raise SceneError(f"{path}: corrupt or unreadable colour image ({err})") from err
 
 
-def load_depth(
-    path: Path, depth_size: tuple[int, int], size: tuple[int, int], scale: float, max_depth: float
+def resize_nearest(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize on pixel centres of a (h, w) array to ``size`` = (H, W).
+
+    Used for depth: blending depths across an edge would invent surfaces.
+    """
+    h, w = size
+    if arr.shape[:2] == (h, w):
+        return arr
+    rows = ((np.arange(h) + 0.5) * arr.shape[0] / h).astype(np.int64)
+    cols = ((np.arange(w) + 0.5) * arr.shape[1] / w).astype(np.int64)
+    return arr[rows[:, None], cols[None, :]]
+
+
+def depth_to_metres(
+    arr: np.ndarray,
+    path: Path,
+    depth_size: tuple[int, int],
+    size: tuple[int, int],
+    scale: float,
+    max_depth: float,
+    invalid: float | None = None,
 ) -> np.ndarray:
-    """Decode a uint16 depth PNG into metres at the processing size, (H, W) float32."""
+    """Raw depth values (h, w) -> (H, W) float32 metres at the processing size, 0 = invalid.
+
+    Parameters
+    ----------
+    arr : (h, w) numeric
+        Decoded depth image in sensor units.
+    path : Path
+        The file it came from, for error messages.
+    depth_size : (int, int)
+        The scene's depth size (h, w); ``arr`` must have it.
+    size : (int, int)
+        Processing size (H, W).
+    scale : float
+        Sensor units per metre.
+    max_depth : float
+        Depth beyond this many metres becomes 0; 0 keeps everything.
+    invalid : float, optional
+        A sensor value that also means "no depth" (7-Scenes: 65535), besides 0 and
+        non-finite values.
+    """
+    if arr.ndim != 2:
+        raise SceneError(f"{path}: depth must be a single-channel image, got shape {arr.shape}")
+    if arr.shape != depth_size:
+        raise SceneError(
+            f"{path}: depth is {arr.shape[1]}x{arr.shape[0]}, the scene's depth frames are "
+            f"{depth_size[1]}x{depth_size[0]}"
+        )
+    arr = resize_nearest(arr, size)
+    depth = arr.astype(np.float32) / np.float32(scale)
+    if arr.dtype.kind != "u":  # only float/signed arrays (.npy) can hold NaN or negatives
+        depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    if invalid is not None:
+        depth[arr == invalid] = 0.0
+    if max_depth > 0:
+        depth[depth > max_depth] = 0.0
+    return depth
+
+
+def load_depth(
+    path: Path,
+    depth_size: tuple[int, int],
+    size: tuple[int, int],
+    scale: float,
+    max_depth: float,
+    invalid: int | None = None,
+) -> np.ndarray:
+    """Decode a uint16 depth PNG into metres at the processing size, (H, W) float32.
+
+    ``invalid`` is a raw value that means "no depth" besides 0 (7-Scenes: 65535).
+    """
     try:
         with Image.open(path) as im:
             im.load()
@@ -196,21 +278,7 @@ def load_depth(
         raise SceneError(f"{path}: corrupt or unreadable depth image ({err})") from err
     if arr.ndim != 2 or arr.dtype.kind not in "ui":
         raise SceneError(f"{path}: depth must be a single-channel integer PNG, got {arr.dtype}")
-    if arr.shape != depth_size:
-        raise SceneError(
-            f"{path}: depth is {arr.shape[1]}x{arr.shape[0]}, the scene's depth frames are "
-            f"{depth_size[1]}x{depth_size[0]}"
-        )
-    h, w = size
-    if arr.shape != (h, w):
-        # Nearest-neighbour on pixel centres.
-        rows = ((np.arange(h) + 0.5) * arr.shape[0] / h).astype(np.int64)
-        cols = ((np.arange(w) + 0.5) * arr.shape[1] / w).astype(np.int64)
-        arr = arr[rows[:, None], cols[None, :]]
-    depth = arr.astype(np.float32) / np.float32(scale)
-    if max_depth > 0:
-        depth[depth > max_depth] = 0.0
-    return depth
+    return depth_to_metres(arr, path, depth_size, size, scale, max_depth, invalid)
 
 
 def pose_problem(pose: np.ndarray) -> str | None:
@@ -225,12 +293,41 @@ def pose_problem(pose: np.ndarray) -> str | None:
     return None
 
 
-def read_scannet(root: Path | str, config: ReadConfig | None = None) -> Scene:
+def warn_skipped(root: Path, skipped: dict[int, str], total: int, stacklevel: int = 3) -> None:
+    """One warning counting the frames dropped while listing (nothing if none were)."""
+    if skipped:
+        first = next(iter(skipped.values()))
+        warnings.warn(
+            f"{root}: skipped {len(skipped)} of {total} frames (first: {first})",
+            stacklevel=stacklevel,
+        )
+
+
+def read_scannet(
+    root: Path | str,
+    config: ReadConfig | None = None,
+    *,
+    intrinsics: tuple[float, float, float, float] | None = None,
+    allow_missing_cloud: bool = False,
+) -> Scene:
     """Open a scan in ScanNet layout. Frames are listed now and decoded lazily.
 
     Frames are those with a colour image, a depth image and a pose, in numeric order,
     every ``frame_step``-th of them. Frames whose pose is non-finite or not rigid, or
     whose depth or pose file is missing, are skipped and counted in one warning.
+
+    Parameters
+    ----------
+    root : Path or str
+        The scene folder.
+    config : ReadConfig, optional
+        Frame selection and sizes.
+    intrinsics : (fx, fy, cx, cy), optional
+        Replaces the intrinsic files: the colour camera at the colour image's size; the
+        depth camera is taken to share its field of view (scaled to the depth size).
+    allow_missing_cloud : bool
+        Return an empty point cloud (0 points) instead of failing when the folder holds
+        no ``.ply`` (the caller fuses one, see :func:`re0.scene.readers.read_scene`).
 
     Raises
     ------
@@ -271,23 +368,33 @@ def read_scannet(root: Path | str, config: ReadConfig | None = None) -> Scene:
     if not kept:
         reasons = "; ".join(list(skipped.values())[:3])
         raise SceneError(f"{root}: no usable frames ({reasons})")
-    if skipped:
-        first = next(iter(skipped.values()))
-        warnings.warn(
-            f"{root}: skipped {len(skipped)} of {len(ids)} frames (first: {first})",
-            stacklevel=2,
-        )
+    warn_skipped(root, skipped, len(ids))
 
-    cw, ch = _image_size(colors[kept[0]])
-    dw, dh = _image_size(depths[kept[0]])
+    cw, ch = image_size(colors[kept[0]])
+    dw, dh = image_size(depths[kept[0]])
     intr = root / "intrinsic"
-    color_k = read_intrinsics(intr / "intrinsic_color.txt", cw, ch)
     depth_path = intr / "intrinsic_depth.txt"
-    depth_k = read_intrinsics(depth_path, dw, dh) if depth_path.exists() else color_k.scaled(dw, dh)
+    if intrinsics is not None:
+        fx, fy, cx, cy = (float(v) for v in intrinsics)
+        color_k = Intrinsics(fx, fy, cx, cy, cw, ch)
+        depth_k = color_k.scaled(dw, dh)
+    else:
+        color_k = read_intrinsics(intr / "intrinsic_color.txt", cw, ch)
+        depth_k = (
+            read_intrinsics(depth_path, dw, dh) if depth_path.exists() else color_k.scaled(dw, dh)
+        )
     h, w = cfg.size
     proc_k = depth_k.scaled(w, h)
 
-    points, pcolors = read_ply(find_point_cloud(root, name, cfg.ply))
+    cloud = (
+        point_cloud_or_none(root, name, cfg.ply)
+        if allow_missing_cloud
+        else find_point_cloud(root, name, cfg.ply)
+    )
+    if cloud is None:
+        points, pcolors = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    else:
+        points, pcolors = read_ply(cloud)
 
     def load(fid: int) -> Frame:
         color = load_color(colors[fid], color_k, proc_k)
