@@ -54,7 +54,7 @@ def run_one(scene_dir: Path, masks: str, frame_step: int) -> dict[str, float]:
     res = segment(sc, make_provider(masks, sc), cfg, progress=False)
     total = time.perf_counter() - t0
     s = res.seconds
-    lift = s["project"] + s["align"] + s["merge"]
+    lift = s["project"] + s["align"] + s.get("superpoints", 0.0) + s["merge"]
     return {
         "frames": len(sc.frame_ids),
         "points": sc.n_points,
@@ -63,6 +63,7 @@ def run_one(scene_dir: Path, masks: str, frame_step: int) -> dict[str, float]:
         "project": s["project"],
         "align": s["align"],
         "merge": s["merge"],
+        "superpoints": s.get("superpoints", 0.0),
         "lift": lift,
         "ratio": lift / max(s["read"], 1e-9),
         "pf_per_s": sc.n_points * len(sc.frame_ids) / max(lift, 1e-9),
@@ -117,7 +118,7 @@ def main() -> int:
 
     head = (
         f"{'scene':<14}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}{'align':>7}"
-        f"{'merge':>7}{'3D s':>7}{'3D/read':>8}{'Mpt*fr/s':>9}{'peak MB':>8}"
+        f"{'superpt':>8}{'merge':>7}{'3D s':>7}{'3D/read':>8}{'Mpt*fr/s':>9}{'peak MB':>8}"
     )
     print(f"frame step {args.frame_step}; masks from a cache (not timed in 3D)")
     print(head)
@@ -125,7 +126,7 @@ def main() -> int:
     for name, r in rows:
         print(
             f"{name:<14}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
-            f"{r['align']:>7.2f}{r['merge']:>7.2f}{r['lift']:>7.2f}{r['ratio']:>8.2f}"
+            f"{r['align']:>7.2f}{r['superpoints']:>8.2f}{r['merge']:>7.2f}{r['lift']:>7.2f}{r['ratio']:>8.2f}"
             f"{r['pf_per_s'] / 1e6:>9.1f}{r['peak_mb']:>8.0f}"
         )
     return 0

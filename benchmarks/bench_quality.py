@@ -2,17 +2,21 @@
 
     .venv/bin/python benchmarks/bench_quality.py [--scenes synth3,scene0470_00]
         [--masks oracle,oracle-noisy,sam] [--frame-step 10]
+        [--variants paper,re0,re0-nosp] [--set superpoints.max_color_diff=0.1 ...]
 
 Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
 system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
-views and approximate ground truth). Every scene runs with ``--method paper`` (the
-paper's text) and ``--method re0`` (the default) on the same masks; ``sam`` masks come
+views and approximate ground truth). Every scene runs each variant on the same masks:
+``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
+superpoint smoothing), ``re0-nomerge``; ``--set stage.field=value`` overrides a config
+field in every re0 variant (for sweeps); ``sam`` masks come
 from the on-disk mask cache after the first run, so a rerun costs seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -38,16 +42,30 @@ def scene_dir(name: str) -> Path | None:
     return d if d.is_dir() else None
 
 
-def run(scene: Path, masks: str, method: str, frame_step: int) -> dict[str, float]:
+VARIANTS = {
+    "paper": ("paper", {}),
+    "re0": ("re0", {}),
+    "re0-nosp": ("re0", {"superpoints.enabled": False}),
+    "re0-nomerge": ("re0", {"merge.enabled": False}),
+}
+
+
+def run(
+    scene: Path, masks: str, variant: str, frame_step: int, overrides: dict[str, object]
+) -> dict[str, float]:
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.masks.cache import CachedProvider
     from re0.masks.providers import make_provider
     from re0.pipeline import SegmentConfig, segment
     from re0.scene.scannet import ReadConfig, read_scannet
 
+    method, fields = VARIANTS[variant]
     cfg = SegmentConfig(method=method)
     cfg.read = ReadConfig(frame_step=frame_step)
     cfg.apply_method()
+    for key, value in {**(overrides if method == "re0" else {}), **fields}.items():
+        stage, name = key.split(".")
+        setattr(getattr(cfg, stage), name, value)
     sc = read_scannet(scene, cfg.read)
     prov = make_provider(masks, sc)
     if masks == "sam":
@@ -74,12 +92,18 @@ def main() -> int:
     ap.add_argument("--scenes", default="synth3,scene0470_00")
     ap.add_argument("--masks", default="oracle,oracle-noisy,sam")
     ap.add_argument("--frame-step", type=int, default=10)
+    ap.add_argument("--variants", default="paper,re0,re0-nosp")
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE")
     args = ap.parse_args()
+    overrides: dict[str, object] = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = json.loads(value)
     head = (
-        f"{'scene':<14}{'masks':<14}{'method':<8}{'AP':>7}{'AP50':>7}{'AP25':>7}"
+        f"{'scene':<14}{'masks':<14}{'variant':<12}{'AP':>7}{'AP50':>7}{'AP25':>7}"
         f"{'inst':>6}{'unassigned':>11}{'3D s':>7}{'total s':>8}"
     )
-    print(f"class-agnostic ScanNet AP, frame step {args.frame_step}")
+    print(f"class-agnostic ScanNet AP, frame step {args.frame_step}; overrides: {overrides}")
     print(head)
     print("-" * len(head))
     for name in args.scenes.split(","):
@@ -88,10 +112,10 @@ def main() -> int:
             print(f"{name}: not found, skipped")
             continue
         for masks in args.masks.split(","):
-            for method in ("paper", "re0"):
-                r = run(d, masks, method, args.frame_step)
+            for variant in args.variants.split(","):
+                r = run(d, masks, variant, args.frame_step, overrides)
                 print(
-                    f"{name:<14}{masks:<14}{method:<8}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
+                    f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
                     f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unassigned']:>11.3f}"
                     f"{r['seconds_3d']:>7.2f}{r['seconds']:>8.1f}",
                     flush=True,

@@ -37,6 +37,7 @@ def test_oracle_masks_recover_the_instances(room: Path, tmp_path: Path) -> None:
 def test_noisy_masks_re0_beats_the_paper_rule(room: Path, tmp_path: Path) -> None:
     re0 = _segment_eval(room, tmp_path / "a", "--masks", "oracle-noisy")
     paper = _segment_eval(room, tmp_path / "b", "--masks", "oracle-noisy", "--method", "paper")
-    # Measured (docs/quality.md): re0 0.77-0.82 AP50 over noise draws, paper 0.36-0.43.
-    assert re0["AP50"] >= 0.70
+    # The foundation issue's bar. Measured (docs/quality.md): re0 AP50 0.912 with the
+    # default noise draw (0.885-0.962 over draws 0-3), the paper's rule 0.44.
+    assert re0["AP50"] >= 0.90
     assert re0["AP50"] >= paper["AP50"] + 0.2

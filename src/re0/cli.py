@@ -22,6 +22,7 @@ from re0.lift.align import AlignConfig
 from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
 from re0.lift.projection import ProjectionConfig
+from re0.lift.superpoints import SuperpointConfig
 from re0.scene.scannet import ReadConfig, parse_size
 from re0.scene.types import SceneError
 
@@ -109,6 +110,12 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--no-merge", action="store_true", help="switch the merge module off")
     g.add_argument(
+        "--no-superpoints",
+        action="store_true",
+        help="no superpoint smoothing (re0; --method paper implies it): "
+        + doc(SuperpointConfig, "enabled"),
+    )
+    g.add_argument(
         "--min-points",
         type=int,
         default=FilterConfig.min_points,
@@ -143,6 +150,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
+    cfg.superpoints = SuperpointConfig(enabled=not args.no_superpoints)
     cfg.apply_method()
     if args.min_support is not None:
         cfg.merge.min_support = args.min_support

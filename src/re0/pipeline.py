@@ -24,6 +24,7 @@ from re0.lift.merge import (
     merge_instances,
 )
 from re0.lift.projection import ProjectionConfig, project
+from re0.lift.superpoints import SuperpointConfig, smooth_labels, superpoints
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.scene.scannet import ReadConfig
@@ -44,6 +45,7 @@ class SegmentConfig:
     align: AlignConfig = field(default_factory=AlignConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    superpoints: SuperpointConfig = field(default_factory=SuperpointConfig)
 
     def apply_method(self) -> SegmentConfig:
         """Set the stage settings that differ between methods."""
@@ -57,6 +59,7 @@ class SegmentConfig:
             self.align.k_cover = 0.0
             self.align.passes = 1
             self.filter.fill_radius = 0.0
+            self.superpoints.enabled = False
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -162,7 +165,9 @@ def segment(
         Show a progress bar (None: only on a terminal).
     """
     cfg = config or SegmentConfig()
-    seconds = {k: 0.0 for k in ("read", "masks", "project", "align", "merge", "filter")}
+    seconds = {
+        k: 0.0 for k in ("read", "masks", "project", "align", "superpoints", "merge", "filter")
+    }
     points = np.ascontiguousarray(scene.points, dtype=np.float32)
     votes = VoteTable(scene.n_points)
     next_id = 1
@@ -210,6 +215,16 @@ def segment(
 
     t0 = time.perf_counter()
     before = votes.labels
+    segments = None
+    if cfg.superpoints.enabled:
+        # Bleeding mask borders and holes are small next to the surface patch a point
+        # lies on: let each patch's clear majority decide before instances are compared.
+        segments = superpoints(points, scene.colors, cfg.superpoints)
+        if cfg.superpoints.before_merge:
+            before = smooth_labels(before, segments, cfg.superpoints)
+    seconds["superpoints"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     n_before = int(np.unique(before[before > 0]).size)
     merged, iters = merge_instances(before, observations, cfg.merge)
     seconds["merge"] = time.perf_counter() - t0
@@ -217,6 +232,8 @@ def segment(
     t0 = time.perf_counter()
     kept = filter_small(merged, cfg.filter.min_points)
     kept = fill_unassigned(points, kept, cfg.filter.fill_radius)
+    if segments is not None and cfg.superpoints.after_fill:
+        kept = smooth_labels(kept, segments, cfg.superpoints)
     tab = frame_table(kept, observations)
     raw_scores = instance_scores(tab, cfg.merge.k_proj)
     score_by_label = np.zeros(int(kept.max(initial=0)) + 1)

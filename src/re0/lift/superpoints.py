@@ -1,0 +1,180 @@
+"""Superpoints: a geometric over-segmentation of the point cloud, and label smoothing on it.
+
+Real and noisy 2D masks bleed across object borders (a mask that also covers a strip of
+floor, points behind a thin edge that pass the depth test) and leave holes (eroded
+borders, dropped masks). Both errors are small compared with the smooth surface patch a
+point lies on, so re0 lets each patch of locally flat, similarly coloured surface vote
+for one label: points of a patch take its clear majority label.
+
+The patches are connected components of a k-nearest-neighbour graph whose edges join
+points that are close, whose normals agree and whose colours agree. That is the same
+criterion ScanNet's mesh segmentator uses (normal and colour similarity over a graph), in
+a form that is one vectorised pass instead of a sequential union over sorted edges: an
+edge either passes the thresholds or not. Strong object borders (a table top meeting its
+legs, a box meeting the floor) cut the graph; a picture on a wall is cut by colour.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class SuperpointConfig:
+    """Geometric over-segmentation and superpoint label smoothing (re0; the paper has none)."""
+
+    enabled: bool = True
+    """Build superpoints and smooth labels on them (where the two switches below say)."""
+
+    before_merge: bool = True
+    """Smooth the voted labels before the merge compares instances."""
+
+    after_fill: bool = True
+    """Smooth the final labels after small instances are dropped and holes filled."""
+
+    k: int = 10
+    """Neighbours per point in the graph (and for the normal estimate)."""
+
+    max_distance: float = 0.05
+    """Metres: neighbours further apart are not joined (so separate objects that merely
+    come close are never one patch)."""
+
+    max_normal_angle: float = 20.0
+    """Degrees: neighbours whose normals differ more are not joined (object borders are
+    creases). Normals are unsigned, from the local covariance."""
+
+    max_curvature: float = 0.02
+    """Surface variation (smallest covariance eigenvalue over their sum, 0 = flat, 1/3 =
+    isotropic) above which a point joins no edge. PCA normals turn gradually across a
+    crease, so without this a chain of small normal steps would join a table top to its
+    legs and the floor; crease points stay single and keep their own labels."""
+
+    max_color_diff: float = 0.05
+    """RGB distance in [0, 1] units (Euclidean over the three channels): neighbours whose
+    colours differ more are not joined (a picture on a wall, a rug on the floor)."""
+
+    min_majority: float = 0.6
+    """A superpoint takes a label only when at least this fraction of its labelled points
+    carry it; mixed patches (an under-segmented border) keep their per-point labels."""
+
+    min_labelled: float = 0.3
+    """Unlabelled points of a superpoint take its label only when at least this fraction
+    of the superpoint is labelled."""
+
+
+def estimate_normals(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (N, 3) float32 and surface variation (N,) from each neighbourhood.
+
+    ``neighbours`` is (N, k) indices (a point may list itself). The normal is the
+    eigenvector of the smallest eigenvalue (sign arbitrary); the surface variation is that
+    eigenvalue over the sum of all three.
+    """
+    # float32 for the gather and the products (memory-bound), float64 for the solver.
+    nb = np.asarray(points, np.float32)[neighbours]  # (N, k, 3)
+    nb -= nb.mean(axis=1, keepdims=True)
+    cov = np.matmul(nb.transpose(0, 2, 1), nb).astype(np.float64)
+    vals, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
+    variation = vals[:, 0] / np.maximum(vals.sum(axis=1), 1e-12)
+    return vecs[:, :, 0].astype(np.float32), variation.astype(np.float32)
+
+
+def superpoints(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig) -> np.ndarray:
+    """Superpoint id per point, (N,) int64, ids 0..S-1.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    colors : (N, 3) uint8
+    config : SuperpointConfig
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = int(points.shape[0])
+    if n < 2:
+        return np.arange(n, dtype=np.int64)
+    k = int(min(config.k + 1, n))
+    pts = np.asarray(points, np.float32)
+    dist, idx = cKDTree(pts).query(pts, k=k, workers=-1)
+    dist = dist.reshape(n, k)
+    idx = idx.reshape(n, k)
+    normals, variation = estimate_normals(pts, idx)
+    flat = variation <= config.max_curvature
+    rows = np.repeat(np.arange(n), k - 1)
+    cols = idx[:, 1:].ravel()
+    d = dist[:, 1:].ravel()
+    cos = np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols]))
+    rgb = np.asarray(colors, np.float32) / 255.0
+    dc = np.linalg.norm(rgb[rows] - rgb[cols], axis=1)
+    keep = (
+        flat[rows]
+        & flat[cols]
+        & (d <= config.max_distance)
+        & (cos >= np.cos(np.deg2rad(config.max_normal_angle)))
+        & (dc <= config.max_color_diff)
+    )
+    graph = coo_matrix((np.ones(int(keep.sum()), np.int8), (rows[keep], cols[keep])), (n, n))
+    _, comp = connected_components(graph, directed=False)
+    # Crease points joined nothing; each adopts the patch of its nearest flat, similarly
+    # coloured neighbour. That attaches them without ever joining two patches.
+    cand = (flat[idx[:, 1:]] & (dist[:, 1:] <= config.max_distance)).reshape(n, k - 1)
+    cand &= (dc <= config.max_color_diff).reshape(n, k - 1)
+    cand &= ~flat[:, None]
+    has = cand.any(axis=1)
+    first = np.argmax(cand, axis=1)  # neighbours come sorted by distance
+    comp = comp.astype(np.int64)
+    comp[has] = comp[idx[has, 1 + first[has]]]
+    return comp
+
+
+def smooth_labels(labels: np.ndarray, segments: np.ndarray, config: SuperpointConfig) -> np.ndarray:
+    """Points of a superpoint take its majority label where that majority is clear.
+
+    Parameters
+    ----------
+    labels : (N,) int, 0 = unlabelled
+    segments : (N,) int superpoint ids
+    config : SuperpointConfig
+        ``min_majority`` and ``min_labelled`` decide which superpoints are rewritten.
+
+    Returns
+    -------
+    (N,) int32
+    """
+    labels = np.asarray(labels)
+    out = labels.astype(np.int32, copy=True)
+    has = labels > 0
+    if not has.any():
+        return out
+    n_seg = int(segments.max()) + 1
+    size = np.bincount(segments, minlength=n_seg)
+    labelled = np.bincount(segments[has], minlength=n_seg)
+    # Count (segment, label) pairs, then take each segment's most frequent label.
+    pair_seg, pair_lab, pair_cnt = _pair_counts(segments[has], labels[has])
+    order = np.lexsort((pair_lab, -pair_cnt, pair_seg))  # per segment: most votes, low id
+    first = np.ones(order.size, bool)
+    first[1:] = pair_seg[order][1:] != pair_seg[order][:-1]
+    best = order[first]
+    seg_label = np.zeros(n_seg, np.int32)
+    seg_frac = np.zeros(n_seg)
+    seg_label[pair_seg[best]] = pair_lab[best]
+    seg_frac[pair_seg[best]] = pair_cnt[best] / labelled[pair_seg[best]]
+    clear = seg_frac >= config.min_majority
+    relabel_labelled = clear[segments] & has
+    relabel_empty = (clear & (labelled >= config.min_labelled * size))[segments] & ~has
+    target = relabel_labelled | relabel_empty
+    out[target] = seg_label[segments[target]]
+    return out
+
+
+def _pair_counts(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unique (a, b) pairs of two non-negative int arrays with their counts."""
+    a = a.astype(np.int64)
+    b = b.astype(np.int64)
+    key = a * (int(b.max()) + 1) + b
+    uk, cnt = np.unique(key, return_counts=True)
+    base = int(b.max()) + 1
+    return uk // base, uk % base, cnt

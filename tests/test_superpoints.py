@@ -1,0 +1,83 @@
+"""Superpoints and superpoint label smoothing, on point clouds whose patches are known."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from re0.lift.superpoints import SuperpointConfig, estimate_normals, smooth_labels, superpoints
+
+
+def _grid(n: int, spacing: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    u, v = np.meshgrid(np.arange(n) * spacing, np.arange(n) * spacing)
+    return u.ravel(), v.ravel()
+
+
+def floor_and_wall(n: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A floor (z = 0) meeting a wall (x = 0) at a crease, one grey; and a red picture on
+    the wall. Returns points, colours and the true patch per point (0 floor, 1 wall,
+    2 picture)."""
+    u, v = _grid(n)
+    floor = np.stack([u + 0.01, v, np.zeros_like(u)], 1)
+    wall = np.stack([np.zeros_like(u), v, u + 0.01], 1)
+    pts = np.concatenate([floor, wall]).astype(np.float32)
+    cols = np.full((pts.shape[0], 3), 128, np.uint8)
+    truth = np.repeat([0, 1], u.size)
+    pic = (truth == 1) & (np.abs(pts[:, 1] - 0.2) < 0.08) & (np.abs(pts[:, 2] - 0.2) < 0.08)
+    cols[pic] = (200, 30, 30)
+    truth[pic] = 2
+    return pts, cols, truth
+
+
+def test_normals_of_a_plane_are_its_normal() -> None:
+    u, v = _grid(20)
+    pts = np.stack([u, v, 0.3 * u + 0.1 * v], 1)
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(pts).query(pts, k=8)
+    normals, variation = estimate_normals(pts, idx)
+    want = np.array([-0.3, -0.1, 1.0]) / np.linalg.norm([-0.3, -0.1, 1.0])
+    assert np.allclose(np.abs(normals @ want), 1.0, atol=1e-4)
+    assert variation.max() < 1e-6
+
+
+def test_creases_and_colour_edges_cut_patches() -> None:
+    pts, cols, truth = floor_and_wall()
+    seg = superpoints(pts, cols, SuperpointConfig())
+    # Every superpoint lies in one true patch (crease points may sit on either side).
+    for s in np.unique(seg):
+        assert np.unique(truth[seg == s]).size == 1
+    # Each true patch is mostly one superpoint: the grid is not shattered.
+    for t in range(3):
+        _, counts = np.unique(seg[truth == t], return_counts=True)
+        assert counts.max() >= 0.8 * (truth == t).sum()
+
+
+def test_gaps_wider_than_max_distance_separate() -> None:
+    u, v = _grid(20)
+    a = np.stack([u, v, np.zeros_like(u)], 1)
+    b = a + [0.3, 0.0, 0.0]
+    pts = np.concatenate([a, b]).astype(np.float32)
+    seg = superpoints(pts, np.zeros((pts.shape[0], 3), np.uint8), SuperpointConfig())
+    assert np.intersect1d(seg[: u.size], seg[u.size :]).size == 0
+
+
+def test_smoothing_takes_clear_majorities_only() -> None:
+    cfg = SuperpointConfig(min_majority=0.6, min_labelled=0.3)
+    seg = np.repeat([0, 1, 2, 3], 10)
+    labels = np.zeros(40, np.int32)
+    labels[0:10] = [5, 5, 5, 5, 5, 5, 5, 9, 9, 0]  # clear majority 5 (7 of 9 labelled)
+    labels[10:20] = [4, 4, 4, 4, 4, 6, 6, 6, 6, 6]  # a tie: left alone
+    labels[20:30] = [7, 7, 0, 0, 0, 0, 0, 0, 0, 0]  # 20 % labelled: no fill
+    labels[30:40] = [8, 8, 8, 0, 0, 0, 0, 0, 0, 0]  # 30 % labelled: filled
+    out = smooth_labels(labels, seg, cfg)
+    assert (out[0:10] == 5).all()
+    assert (out[10:20] == labels[10:20]).all()
+    assert (out[20:30] == labels[20:30]).all()
+    assert (out[30:40] == 8).all()
+
+
+def test_smoothing_without_labels_and_empty_clouds() -> None:
+    cfg = SuperpointConfig()
+    assert (smooth_labels(np.zeros(5, np.int32), np.zeros(5, np.int64), cfg) == 0).all()
+    seg = superpoints(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), cfg)
+    assert seg.shape == (0,)
