@@ -1,17 +1,18 @@
 """Peak memory of ``re0 segment`` on a long scan: 1000 frames at 640 x 480.
 
     .venv/bin/python benchmarks/bench_memory.py [--frames 1000] [--frame-step 1]
+        [--sizes 240x320,480x640]
 
 Writes a synthetic 1000-frame scene (colour and depth 640 x 480) once under the
 system temp folder, then runs ``re0 segment --masks oracle`` on every frame in a child
-process and reports its peak resident memory (ru_maxrss of the child) and the seconds.
+process per processing size (``--size``: the default 240x320, and the full 480x640) and
+reports its peak resident memory (ru_maxrss of that child) and the seconds.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -25,6 +26,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--frame-step", type=int, default=1)
+    ap.add_argument("--sizes", default="240x320,480x640")
     args = ap.parse_args()
     from re0.scene.synth import SynthConfig, write_scene
 
@@ -34,33 +36,28 @@ def main() -> int:
         cfg = SynthConfig(seed=7, frames=args.frames, color_size=(480, 640), depth_size=(480, 640))
         write_scene(scene, cfg)
     made = time.perf_counter() - t0
-    out = WORK / f"long_{args.frames}_out"
-    t0 = time.perf_counter()
-    subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "re0.cli",
-            "segment",
-            str(scene),
-            "--out",
-            str(out),
-            "--masks",
-            "oracle",
-            "--frame-step",
-            str(args.frame_step),
-            "--quiet",
-        ],  # fmt: skip
-        check=True,
-    )
-    secs = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    counts = json.loads((out / "summary.json").read_text())["counts"]
-    print(f"{'scene':<22}{'frames':>7}{'points':>9}{'made s':>8}{'segment s':>10}{'peak MB':>9}")
-    print(
-        f"{scene.name:<22}{counts['frames']:>7d}{counts['points']:>9d}{made:>8.1f}"
-        f"{secs:>10.1f}{peak:>9.0f}"
-    )
+    print(f"scene made in {made:.1f} s")
+    print(f"{'scene':<22}{'frames':>7}{'points':>9}{'size':>9}{'segment s':>10}{'peak MB':>9}")
+    for size in args.sizes.split(","):
+        out = WORK / f"long_{args.frames}_out_{size}"
+        code = (
+            "import resource, sys; from re0.cli import main; rc = main(sys.argv[1:]); "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); "
+            "sys.exit(rc)"
+        )
+        cmd = [sys.executable, "-c", code, "segment", str(scene), "--out", str(out)]
+        cmd += ["--masks", "oracle", "--frame-step", str(args.frame_step), "--size", size]
+        t0 = time.perf_counter()
+        proc = subprocess.run([*cmd, "--quiet"], check=True, capture_output=True, text=True)
+        secs = time.perf_counter() - t0
+        # ru_maxrss of the child itself (KiB on Linux), not of every child so far.
+        peak = int(proc.stderr.strip().splitlines()[-1]) / 1024
+        counts = json.loads((out / "summary.json").read_text())["counts"]
+        print(
+            f"{scene.name:<22}{counts['frames']:>7d}{counts['points']:>9d}{size:>9}"
+            f"{secs:>10.1f}{peak:>9.0f}",
+            flush=True,
+        )
     return 0
 
 

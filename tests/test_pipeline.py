@@ -96,6 +96,8 @@ def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFi
     [
         ("wrong_depth_size", "depth/1.png: depth is"),
         ("corrupt_png", "depth/1.png: corrupt"),
+        ("truncated_png", "depth/1.png: corrupt"),
+        ("rgb_depth", "depth/1.png: depth must be a single-channel"),
         ("empty", "no frames"),
         ("out_is_file", "not a folder"),
     ],
@@ -111,6 +113,11 @@ def test_cli_fatal_inputs_one_line_no_outputs(
         Image.fromarray(np.zeros((10, 10), np.uint16)).save(root / "depth" / "1.png")
     elif breakage == "corrupt_png":
         (root / "depth" / "1.png").write_bytes(b"not a png at all")
+    elif breakage == "truncated_png":
+        data = (root / "depth" / "1.png").read_bytes()
+        (root / "depth" / "1.png").write_bytes(data[: len(data) // 2])
+    elif breakage == "rgb_depth":
+        Image.fromarray(np.zeros((24, 32, 3), np.uint8)).save(root / "depth" / "1.png")
     elif breakage == "empty":
         root = tmp_path / "empty"
         root.mkdir()
@@ -126,17 +133,18 @@ def test_cli_fatal_inputs_one_line_no_outputs(
 
 
 def test_cli_skippable_frames_warn_and_count(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    root = plane_scene(tmp_path / "p", frames=4)
+    root = plane_scene(tmp_path / "p", frames=5)
     np.savetxt(root / "pose" / "2.txt", np.full((4, 4), -np.inf))
     (root / "depth" / "3.png").unlink()
+    np.savetxt(root / "pose" / "4.txt", np.diag([2.0, 2.0, 2.0, 1.0]))  # scaled: not rigid
     out = tmp_path / "out"
     rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle",
                "--frame-step", "1", "--size", "24x32", "--quiet"])  # fmt: skip
     assert rc == 0
     err = capsys.readouterr().err
-    assert "re0: warning:" in err and "skipped 2 of 4 frames" in err
+    assert "re0: warning:" in err and "skipped 3 of 5 frames" in err
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["counts"]["frames"] == 2 and summary["counts"]["frames_skipped"] == 2
+    assert summary["counts"]["frames"] == 2 and summary["counts"]["frames_skipped"] == 3
 
 
 @pytest.mark.parametrize("command", ["synth", "segment", "masks", "models", "eval", "demo"])
@@ -147,11 +155,16 @@ def test_every_help_renders(command: str, capsys: pytest.CaptureFixture) -> None
     assert "usage: re0 " + command in capsys.readouterr().out
 
 
+@pytest.mark.parametrize(
+    "code, text", [(28, "No space left on device"), (13, "Permission denied")]
+)  # ENOSPC, EACCES: simulated, since tests run as root where chmod does not stop writes
 def test_full_disk_leaves_previous_outputs_intact(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture,
+    code: int,
+    text: str,
 ) -> None:
-    import errno
-
     import re0.outputs as outputs
 
     root = plane_scene(tmp_path / "p", frames=3)
@@ -166,13 +179,13 @@ def test_full_disk_leaves_previous_outputs_intact(
     def failing(path: Path, data: bytes) -> None:
         calls["n"] += 1
         if calls["n"] == 3:
-            raise OSError(errno.ENOSPC, "No space left on device")
+            raise OSError(code, text)
         real(path, data)
 
     monkeypatch.setattr(outputs, "_write_bytes", failing)
     assert main([*argv[:-1], "--min-points", "1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "No space left on device" in err[-1] and str(out) in err[-1]
+    assert len(err) == 1 and text in err[-1] and str(out) in err[-1]
     after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     assert after == before  # the old set, untouched; no staging folder left
     assert not [p for p in out.iterdir() if p.name.startswith(".re0-")]
