@@ -28,13 +28,18 @@ def main() -> int:
     ap.add_argument("--frame-step", type=int, default=1)
     ap.add_argument("--sizes", default="240x320,480x640")
     args = ap.parse_args()
-    from re0.scene.synth import SynthConfig, write_scene
-
     scene = WORK / f"long_{args.frames}"
     t0 = time.perf_counter()
     if not (scene / "gt").exists():
-        cfg = SynthConfig(seed=7, frames=args.frames, color_size=(480, 640), depth_size=(480, 640))
-        write_scene(scene, cfg)
+        # In a child process: Linux carries a process's peak RSS across fork and exec, so
+        # a parent that grew while writing the scene would inflate every later child's
+        # figure. This parent stays small; each measured child starts fresh.
+        make = (
+            "import sys; from re0.scene.synth import SynthConfig, write_scene; "
+            "write_scene(sys.argv[1], SynthConfig(seed=7, frames=int(sys.argv[2]), "
+            "color_size=(480, 640), depth_size=(480, 640)))"
+        )
+        subprocess.run([sys.executable, "-c", make, str(scene), str(args.frames)], check=True)
     made = time.perf_counter() - t0
     print(f"scene made in {made:.1f} s")
     print(f"{'scene':<22}{'frames':>7}{'points':>9}{'size':>9}{'segment s':>10}{'peak MB':>9}")
