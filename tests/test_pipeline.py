@@ -96,7 +96,7 @@ def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFi
     [
         ("wrong_depth_size", "depth/1.png: depth is"),
         ("corrupt_png", "depth/1.png: corrupt"),
-        ("empty", "no frames"),
+        ("empty", "unknown scan layout"),
         ("out_is_file", "not a folder"),
     ],
 )

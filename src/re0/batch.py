@@ -53,13 +53,33 @@ class SceneStatus:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def find_scenes(root: Path) -> list[Path]:
-    """Scene folders directly under ``root`` (those with a ``color/`` folder), sorted."""
+def find_scenes(root: Path, fmt: str = "auto") -> list[Path]:
+    """Scan folders directly under ``root``, sorted: those in a layout that
+    :func:`re0.scene.readers.detect_format` recognises (or, with ``fmt``, that layout).
+
+    A folder of another kind (``gt/``, notes) is not a scene and is left out silently.
+    """
+    from re0.scene.readers import detect_format
+
     if not root.is_dir():
         raise SceneError(f"{root}: not a folder")
-    scenes = sorted(p for p in root.iterdir() if p.is_dir() and (p / "color").is_dir())
+
+    def is_scan(p: Path) -> bool:
+        if not p.is_dir() or p.name.startswith("."):
+            return False
+        try:
+            kind = detect_format(p)
+        except SceneError:
+            return False
+        return fmt in ("auto", kind)
+
+    scenes = sorted(p for p in root.iterdir() if is_scan(p))
     if not scenes:
-        raise SceneError(f"{root}: no scene folders (each needs a color/ folder)")
+        what = "scan folders" if fmt == "auto" else f"{fmt} scan folders"
+        raise SceneError(
+            f"{root}: no {what} (each subfolder needs color/, rgb.txt + depth.txt, "
+            "frame-*.pose.txt or scene.json; see docs/formats.md)"
+        )
     return scenes
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 import warnings
@@ -22,6 +23,8 @@ from re0.lift.align import AlignConfig
 from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
 from re0.lift.projection import ProjectionConfig
+from re0.scene.fuse import FuseConfig
+from re0.scene.readers import FORMATS, SourceConfig, parse_intrinsics
 from re0.scene.scannet import ReadConfig, parse_size
 from re0.scene.types import SceneError
 
@@ -34,9 +37,22 @@ def _warn_one_line(
 
 # --------------------------------------------------------------------------- segment
 
+SCAN_HELP = "scan folder (ScanNet, 7-Scenes, TUM RGB-D) or JSON manifest; see --format"
+
 
 def add_frame_options(g: Any) -> None:
-    """``--frame-step`` and ``--size``, for every command that reads frames."""
+    """``--format``, ``--intrinsics``, ``--frame-step`` and ``--size``, for every command
+    that reads frames."""
+    g.add_argument(
+        "--format", default="auto", choices=["auto", *FORMATS], help=doc(SourceConfig, "format")
+    )
+    g.add_argument(
+        "--intrinsics",
+        type=parse_intrinsics,
+        default=None,
+        metavar="FX,FY,CX,CY",
+        help=doc(SourceConfig, "intrinsics", "the scan's"),
+    )
     g.add_argument(
         "--frame-step", type=int, default=ReadConfig.frame_step, help=doc(ReadConfig, "frame_step")
     )
@@ -56,10 +72,15 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--depth-scale",
         type=float,
-        default=ReadConfig.depth_scale,
-        help=doc(ReadConfig, "depth_scale"),
+        default=None,
+        help=doc(SourceConfig, "depth_scale", "the layout's"),
     )
     g.add_argument("--ply", default=None, help=doc(ReadConfig, "ply"))
+    g.add_argument("--voxel", type=float, default=FuseConfig.voxel,
+                   help="scans without a point cloud: " + doc(FuseConfig, "voxel"))  # fmt: skip
+    g = p.add_argument_group("outputs")
+    g.add_argument("--export-instances", action="store_true",
+                   help="also write one PLY per instance (instances/<scene>_NNN.ply)")  # fmt: skip
     g = p.add_argument_group("3D stages")
     g.add_argument(
         "--method",
@@ -133,12 +154,8 @@ def segment_config(args: argparse.Namespace) -> Any:
     from re0.pipeline import SegmentConfig
 
     cfg = SegmentConfig(method=args.method)
-    cfg.read = ReadConfig(
-        frame_step=args.frame_step,
-        size=tuple(args.size),
-        depth_scale=args.depth_scale,
-        ply=args.ply,
-    )
+    cfg.read = ReadConfig(frame_step=args.frame_step, size=tuple(args.size), ply=args.ply)
+    cfg.source = source_config(args)
     cfg.projection = ProjectionConfig(depth_tol=args.depth_tol, depth_rel_tol=args.depth_rel_tol)
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
@@ -149,6 +166,21 @@ def segment_config(args: argparse.Namespace) -> Any:
     if args.merge_ratio is not None:
         cfg.merge.min_support_ratio = args.merge_ratio
     return cfg
+
+
+def source_config(args: argparse.Namespace) -> SourceConfig:
+    """Layout and overrides from ``--format``, ``--intrinsics``, ``--depth-scale``, ``--voxel``."""
+    voxel = getattr(args, "voxel", FuseConfig.voxel)
+    try:
+        fuse = FuseConfig(voxel=voxel)
+    except ValueError as err:
+        raise SceneError(f"--voxel {voxel}: must be positive") from err
+    return SourceConfig(
+        format=args.format,
+        intrinsics=args.intrinsics,
+        depth_scale=getattr(args, "depth_scale", None),
+        fuse=fuse,
+    )
 
 
 def default_masks() -> str:
@@ -174,12 +206,12 @@ def run_segment(
     from re0.masks.providers import make_provider
     from re0.outputs import prepare_out_dir, write_segmentation
     from re0.pipeline import segment
-    from re0.scene.scannet import read_scannet
+    from re0.scene.readers import open_scene
 
     cfg = segment_config(args)
     prepare_out_dir(out)
     t0 = time.perf_counter()
-    scene = read_scannet(scene_dir, cfg.read)
+    scene = open_scene(scene_dir, cfg.read, cfg.source)
     open_s = time.perf_counter() - t0
     spec = args.masks or default_masks()
     if args.masks is None and not args.quiet:
@@ -192,6 +224,8 @@ def run_segment(
         "re0_version": __version__,
         "scene": scene.name,
         "scene_dir": str(scene_dir),
+        "format": scene.format,
+        "point_cloud": str(scene.cloud_path) if scene.cloud_path else "fused from depth",
         "masks": spec,
         "counts": result.counts,
         "seconds": seconds,
@@ -199,7 +233,7 @@ def run_segment(
         "skipped_frames": {str(k): v for k, v in scene.skipped.items()},
         "fingerprint": fingerprint,
     }
-    write_segmentation(
+    names = write_segmentation(
         out,
         scene.name,
         scene.points,
@@ -208,8 +242,11 @@ def run_segment(
         None,
         {"frame_ids": np.asarray(result.frame_ids, dtype=np.int32)},
         summary,
+        fused_colors=scene.colors if scene.fused else None,
+        export_instances=bool(getattr(args, "export_instances", False)),
     )
     seconds["write"] = time.perf_counter() - t0
+    summary["outputs"] = {key: str(p) for key, p in names.items()}
     return summary
 
 
@@ -221,10 +258,8 @@ def cmd_segment(args: argparse.Namespace) -> int:
         f"{c['points']} points ({c['points_unassigned']} unassigned); "
         + ", ".join(f"{k} {v:.2f}s" for k, v in s.items())
     )
-    print(
-        f"outputs in {args.out}/ (instances.npz, {summary['scene']}.txt + pred_mask/, "
-        f"{summary['scene']}_instances.ply, summary.json)"
-    )
+    names = ", ".join(Path(p).name for p in summary["outputs"].values())
+    print(f"outputs in {args.out}/: {names}")
     return 0
 
 
@@ -240,7 +275,7 @@ BATCH_ONLY = (
 def cmd_batch(args: argparse.Namespace) -> int:
     from re0.batch import BatchConfig, find_scenes, format_status, run_batch
 
-    scenes = find_scenes(args.root)
+    scenes = find_scenes(args.root, args.format)
     from re0.outputs import prepare_out_dir
 
     out_root = prepare_out_dir(args.out)
@@ -295,9 +330,10 @@ def cmd_masks(args: argparse.Namespace) -> int:
     from re0.masks.providers import make_provider
     from re0.outputs import prepare_out_dir
     from re0.pipeline import predict_frames
-    from re0.scene.scannet import read_scannet
+    from re0.scene.readers import open_scene
 
-    scene = read_scannet(args.scene, ReadConfig(frame_step=args.frame_step, size=args.size))
+    read = ReadConfig(frame_step=args.frame_step, size=args.size)
+    scene = open_scene(args.scene, read, source_config(args), cloud=False)
     provider = cached(make_provider(args.masks, scene), args.masks, args.no_cache)
     out = prepare_out_dir(args.out)
     bar = tqdm(total=len(scene.frame_ids), desc=f"{scene.name}: masks", unit="frame",
@@ -334,11 +370,27 @@ def cmd_synth(args: argparse.Namespace) -> int:
     if args.holes is not None:
         cfg.hole_fraction = args.holes
     t0 = time.perf_counter()
-    out = write_scene(args.out, cfg)
+    if args.format == "scannet":
+        out = write_scene(args.out, cfg)
+        if args.no_cloud:
+            (out / f"{out.name}_vh_clean_2.ply").unlink()
+            shutil.rmtree(out / "gt")  # it refers to the points of the removed cloud
+    else:
+        from re0.scene.layouts import write_layout
+        from re0.scene.synth import generate
+
+        out = write_layout(args.out, generate(cfg), args.format, cloud=not args.no_cloud)
+    gt = "no ground truth (mesh-free)" if args.no_cloud else f"ground truth in {out / 'gt'}"
     print(
-        f"synthetic scene {out.name} ({cfg.frames} frames) written to {out} "
-        f"in {time.perf_counter() - t0:.1f}s; ground truth in {out / 'gt'}"
+        f"synthetic scene {out.name} ({cfg.frames} frames, {args.format} layout) written to "
+        f"{out} in {time.perf_counter() - t0:.1f}s; {gt}"
     )
+    if args.format == "tum":
+        from re0.scene.synth import _intrinsics
+
+        k = _intrinsics(cfg)[0]
+        print(f"TUM folders carry no camera: segment with --intrinsics "
+              f"{k.fx:.10g},{k.fy:.10g},{k.cx:.10g},{k.cy:.10g}")  # fmt: skip
     return 0
 
 
@@ -418,8 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser(
         "synth",
         help="write a synthetic room with exact ground truth",
-        description="Write a synthetic scene in ScanNet layout, with gt/<scene>.txt "
-        "and per-frame gt_masks/N.png.",
+        description="Write a synthetic scene (ScanNet layout, or --format 7scenes, tum, "
+        "manifest), with gt/<scene>.txt and per-frame gt_masks/N.png.",
     )
     s.add_argument("out", type=Path, help="scene folder to write (its name is the scene id)")
     s.add_argument("--seed", type=int, default=0, help="layout and colour seed (default: 0)")
@@ -441,15 +493,28 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="fraction of depth pixels dropped (default: the generator's)",
     )
+    s.add_argument(
+        "--format",
+        default="scannet",
+        choices=["scannet", "7scenes", "tum", "manifest"],
+        help="layout to write (default: scannet)",
+    )
+    s.add_argument(
+        "--no-cloud",
+        action="store_true",
+        help="leave the point cloud (and ground truth) out: a mesh-free scan",
+    )
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser(
         "segment",
         help="segment one scan into 3D instances",
-        description="Segment a scan in ScanNet layout; writes instances.npz, the "
-        "ScanNet submission files, a coloured PLY and summary.json.",
+        description="Segment a scan (ScanNet, 7-Scenes, TUM RGB-D or a JSON manifest; "
+        "see docs/formats.md); writes instances.npz, the ScanNet submission files, PLYs "
+        "coloured by instance and by label, a top-down PNG and summary.json. A scan "
+        "without a point cloud gets one fused from its depth frames (<scene>_fused.ply).",
     )
-    s.add_argument("scene", type=Path, help="scan folder (ScanNet layout)")
+    s.add_argument("scene", type=Path, help=SCAN_HELP)
     s.add_argument("--out", type=Path, required=True, help="output folder")
     add_segment_options(s)
     s.set_defaults(func=cmd_segment)
@@ -485,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
         "label PNG per frame (DIR/N.png, 0 = background): the "
         "format --masks precomputed:DIR reads.",
     )
-    s.add_argument("scene", type=Path, help="scan folder (ScanNet layout)")
+    s.add_argument("scene", type=Path, help=SCAN_HELP)
     s.add_argument("--out", type=Path, required=True, help="folder for N.png label images")
     s.add_argument(
         "--masks",
@@ -561,9 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     warnings.showwarning = _warn_one_line
     try:
+        args = parser.parse_args(argv)  # inside: option parsers raise SceneError too
         return int(args.func(args))
     except SceneError as err:
         print(f"re0: error: {err}", file=sys.stderr)

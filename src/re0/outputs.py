@@ -98,6 +98,47 @@ def topdown_png(
     return buf.getvalue()
 
 
+def label_colors(labels: np.ndarray) -> np.ndarray:
+    """(len(labels), 3) uint8: a colour per class id, the same id the same colour in
+    every scene (row ``id`` of :func:`instance_colors`); id 0 (unknown) is grey."""
+    labels = np.asarray(labels, np.int64)
+    return instance_colors(int(labels.max(initial=0)))[np.maximum(labels, 0)]
+
+
+def _write_extra_plys(
+    stage: Path,
+    out: Path,
+    scene_name: str,
+    points: np.ndarray,
+    point_instance: np.ndarray,
+    labels: np.ndarray,
+    instance_rgb: np.ndarray,
+    fused_colors: np.ndarray | None,
+    export_instances: bool,
+) -> dict[str, Path]:
+    """The label PLY, the fused cloud and the per-instance PLYs, into ``stage``."""
+    names: dict[str, Path] = {}
+    # Label of each point through its instance (0 = no instance or unknown class).
+    point_label = np.r_[0, labels][point_instance]
+    write_ply(stage / f"{scene_name}_labels.ply", points, label_colors(point_label))
+    names["labels_ply"] = out / f"{scene_name}_labels.ply"
+    if fused_colors is not None:
+        write_ply(stage / f"{scene_name}_fused.ply", points, fused_colors,
+                  comments=["re0: fused from the depth frames"])  # fmt: skip
+        names["fused_ply"] = out / f"{scene_name}_fused.ply"
+    if export_instances:
+        (stage / "instances").mkdir()
+        rgb = instance_rgb if fused_colors is None else fused_colors
+        # One sort groups the points of every instance: no pass over the cloud per instance.
+        order = np.argsort(point_instance, kind="stable")
+        bounds = np.searchsorted(point_instance[order], np.arange(1, labels.size + 2))
+        for k in range(1, labels.size + 1):
+            idx = order[bounds[k - 1] : bounds[k]]
+            write_ply(stage / "instances" / f"{scene_name}_{k:03d}.ply", points[idx], rgb[idx])
+        names["instances_dir"] = out / "instances"
+    return names
+
+
 def mask_file_bytes(mask: np.ndarray) -> bytes:
     """A ScanNet ``pred_mask`` file: one ``0``/``1`` line per point, built without a loop."""
     buf = np.empty((mask.size, 2), dtype=np.uint8)
@@ -154,6 +195,9 @@ def write_segmentation(
     labels: np.ndarray | None,
     arrays: dict[str, np.ndarray],
     summary: dict[str, Any],
+    *,
+    fused_colors: np.ndarray | None = None,
+    export_instances: bool = False,
 ) -> dict[str, Path]:
     """Write all outputs of one scene atomically.
 
@@ -173,6 +217,12 @@ def write_segmentation(
         Extra arrays for ``instances.npz``.
     summary : dict
         Contents of ``summary.json`` (paths written are added).
+    fused_colors : (N, 3) uint8, optional
+        The scene's own colours when its cloud was fused from depth: ``points`` with
+        them are written as ``<scene>_fused.ply``, the cloud the other outputs index.
+    export_instances : bool
+        Also write ``instances/<scene>_NNN.ply``, the points of each instance in their
+        scene colours (``fused_colors``) or, without those, the instance colour.
     """
     out = prepare_out_dir(out)
     # Staging folders of a run that was killed: never part of the outputs, so remove.
@@ -205,6 +255,8 @@ def write_segmentation(
         colors = instance_colors(k)[point_instance]
         write_ply(stage / f"{scene_name}_instances.ply", points, colors)
         names["ply"] = out / f"{scene_name}_instances.ply"
+        names.update(_write_extra_plys(stage, out, scene_name, points, point_instance, lab,
+                                       colors, fused_colors, export_instances))  # fmt: skip
         _write_bytes(stage / f"{scene_name}_topdown.png", topdown_png(points, colors))
         names["topdown"] = out / f"{scene_name}_topdown.png"
         summary = dict(summary)
@@ -215,11 +267,14 @@ def write_segmentation(
         final_summary = out / "summary.json"
         if final_summary.exists():
             final_summary.unlink()
-        old_masks = out / "pred_mask"
-        if old_masks.exists():
-            trash = Path(tempfile.mkdtemp(prefix=".re0-old-", dir=out))
-            old_masks.rename(trash / "pred_mask")
-            shutil.rmtree(trash, ignore_errors=True)
+        # Folders cannot be replaced in one rename: move the old ones aside first. An old
+        # instances/ goes even when this run exports none, so no stale PLYs remain.
+        for sub in ("pred_mask", "instances"):
+            old = out / sub
+            if old.exists():
+                trash = Path(tempfile.mkdtemp(prefix=".re0-old-", dir=out))
+                old.rename(trash / sub)
+                shutil.rmtree(trash, ignore_errors=True)
         for p in stage.iterdir():
             if p.name != "summary.json":
                 os.replace(p, out / p.name)

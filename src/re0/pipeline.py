@@ -26,6 +26,7 @@ from re0.lift.merge import (
 from re0.lift.projection import ProjectionConfig, project
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
+from re0.scene.readers import SourceConfig
 from re0.scene.scannet import ReadConfig
 from re0.scene.types import Frame, Scene, SceneError
 
@@ -40,6 +41,7 @@ class SegmentConfig:
     """``re0`` (improved defaults) or ``paper`` (the paper's text: merge on any single frame)."""
 
     read: ReadConfig = field(default_factory=ReadConfig)
+    source: SourceConfig = field(default_factory=SourceConfig)
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,45 @@ _GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 Cameras = Callable[[tuple[int, int], tuple[int, int]], tuple[Intrinsics, Intrinsics]]
 """(colour (w, h), depth (w, h)) -> (colour intrinsics, depth intrinsics) at those sizes."""
+
+
+@dataclass
+class SourceConfig:
+    """Which layout a scan is read as, and the overrides every layout accepts."""
+
+    format: str = "auto"
+    """Scan layout: auto (detect from the folder), scannet, 7scenes, tum or manifest
+    (see docs/formats.md)."""
+
+    intrinsics: tuple[float, float, float, float] | None = None
+    """Colour camera FX,FY,CX,CY in pixels of the colour image, replacing the scan's
+    (needed for TUM folders whose name does not say freiburg1/2/3)."""
+
+    depth_scale: float | None = None
+    """Depth units per metre, replacing the layout's (ScanNet and 7-Scenes 1000, TUM
+    5000, manifest: its depth_scale field)."""
+
+    tolerance: float = 0.02
+    """TUM: largest timestamp gap, seconds, when pairing colour with depth and poses."""
+
+    fuse: FuseConfig = field(default_factory=FuseConfig)
+    """How a scan without a point cloud gets one from its depth frames."""
+
+
+def open_scene(
+    root: Path | str, read: ReadConfig, source: SourceConfig, *, cloud: bool = True
+) -> ReadScene:
+    """:func:`read_scene` with the settings of a :class:`SourceConfig`."""
+    return read_scene(
+        root,
+        read,
+        None if source.format == "auto" else source.format,
+        source.intrinsics,
+        depth_scale=source.depth_scale,
+        tolerance=source.tolerance,
+        fuse=source.fuse,
+        cloud=cloud,
+    )
 
 
 @dataclass
@@ -674,6 +713,7 @@ def read_scene(
     depth_scale: float | None = None,
     tolerance: float = 0.02,
     fuse: FuseConfig | None = None,
+    cloud: bool = True,
 ) -> ReadScene:
     """Open a scan in any supported layout; fuse a point cloud if it has none.
 
@@ -700,6 +740,9 @@ def read_scene(
     fuse : FuseConfig, optional
         How to fuse the cloud when the scan has none (``ReadConfig.ply``, the manifest's
         ``point_cloud``, or a single ``.ply`` in the folder).
+    cloud : bool
+        False: frames only (``points`` empty, nothing read or fused), for work that
+        needs no cloud (``re0 masks``).
 
     Returns
     -------
@@ -726,7 +769,7 @@ def read_scene(
         if depth_scale is not None:
             cfg = ReadConfig(cfg.frame_step, cfg.size, depth_scale, cfg.max_depth, cfg.ply)
         scene = read_scannet(root, cfg, intrinsics=intrinsics, allow_missing_cloud=True)
-        cloud = point_cloud_or_none(root, root.name, cfg.ply)
+        cloud_path = point_cloud_or_none(root, root.name, cfg.ply)
     else:
         if kind == "7scenes":
             listing = _list_7scenes(root, cfg)
@@ -743,20 +786,20 @@ def read_scene(
             )
         scene = _build(listing, cfg, cameras, depth_scale or listing.depth_scale)
         if cfg.ply is not None:
-            cloud = find_point_cloud(listing.root, listing.name, cfg.ply)
+            cloud_path = find_point_cloud(listing.root, listing.name, cfg.ply)
         elif kind == "manifest":
-            cloud = listing.cloud  # explicit field only: no guessing from stray files
+            cloud_path = listing.cloud  # explicit field only: no guessing from stray files
         else:
-            cloud = point_cloud_or_none(root, root.name, None)
-        if cloud is not None:
-            scene.points, scene.colors = read_ply(cloud)
-    fused = cloud is None
+            cloud_path = point_cloud_or_none(root, root.name, None)
+        if cloud_path is not None and cloud:
+            scene.points, scene.colors = read_ply(cloud_path)
+    fused = cloud_path is None and cloud
     if fused:
         scene.points, scene.colors = fuse_point_cloud(scene.frames(), fuse)
         if scene.n_points == 0:
             raise SceneError(f"{root}: no valid depth to fuse a point cloud from")
     base = {f.name: getattr(scene, f.name) for f in fields(Scene)}
-    return ReadScene(**base, format=kind, fused=fused, cloud_path=cloud)
+    return ReadScene(**base, format=kind, fused=fused, cloud_path=cloud_path)
 
 
 def save_fused_cloud(scene: ReadScene, out_dir: Path | str) -> Path | None:
