@@ -454,11 +454,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- view
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from re0.view import ViewConfig, Viewer, serve
+
+    def ready(viewer: Viewer) -> None:
+        d = viewer.data
+        print(f"re0 view: {d.scene} ({d.n_instances} instances) at http://127.0.0.1:{viewer.port}"
+              " (Ctrl-C stops)", flush=True)  # fmt: skip
+
+    import contextlib
+
+    with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a viewer ends
+        serve(args.out, ViewConfig(port=args.port, top=args.top), ready=ready)
+    return 0
+
+
 # --------------------------------------------------------------------------- main
 
 
 def build_parser() -> argparse.ArgumentParser:
     from re0.scene.synth import SynthConfig
+    from re0.view import ViewConfig
 
     p = argparse.ArgumentParser(
         prog="re0",
@@ -605,6 +624,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--json", type=Path, default=None, help="also write the results as JSON")
     s.set_defaults(func=cmd_eval)
+
+    s = sub.add_parser(
+        "view",
+        help="look at a result in the browser (point cloud, instances, text query)",
+        description="Serve a result folder of 're0 segment' on 127.0.0.1: the point cloud "
+        "coloured by instance, a panel of instances with labels and scores (click one, or "
+        "a point, to highlight it) and a text query over the instance features.",
+    )
+    s.add_argument("out", type=Path, help="output folder of re0 segment")
+    s.add_argument("--port", type=int, default=ViewConfig.port, help=doc(ViewConfig, "port"))
+    s.add_argument("--top", type=int, default=ViewConfig.top, help=doc(ViewConfig, "top"))
+    s.set_defaults(func=cmd_view)
 
     s = sub.add_parser(
         "demo",

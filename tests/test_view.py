@@ -1,0 +1,215 @@
+"""``re0 view``: loading a result folder, ranking, picking, and the page itself in a real
+headless browser (Debian's chromium driven by Playwright; no browser download).
+
+The browser test writes a result folder of four box-shaped instances with synthetic
+``features`` (one axis each) and a toy text embedder that maps a word to its axis, so
+it needs no model: the page must load, the cloud must render (the screenshot is not
+blank), a click on an instance's button highlights it, and a query highlights another.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from re0.outputs import write_segmentation
+from re0.scene.types import SceneError
+from re0.view import ViewConfig, Viewer, load_result, rank, ray_pick
+
+CHROMIUM = Path("/usr/bin/chromium")
+WORDS = ("chair", "table", "door", "cabinet")
+
+
+class ToyEmbedder:
+    """A word -> its axis in R^4 (unknown words: the mean direction)."""
+
+    def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
+        out = np.full((len(texts), len(WORDS)), 0.5, np.float32)
+        for i, t in enumerate(texts):
+            for j, w in enumerate(WORDS):
+                if w in t.lower():
+                    out[i] = np.eye(len(WORDS), dtype=np.float32)[j]
+        return out
+
+
+def _boxes(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Four 1 m boxes of points on a floor (instance 1..4) and the floor (no instance)."""
+    pts, inst = [], []
+    for k, (x, y) in enumerate([(0, 0), (2, 0), (0, 2), (2, 2)], 1):
+        p = rng.uniform(0, 1, (3000, 3)) + [x, y, 0]
+        pts.append(p)
+        inst.append(np.full(3000, k))
+    floor = np.c_[rng.uniform(-0.5, 3.5, (4000, 2)), np.zeros(4000)]
+    pts.append(floor)
+    inst.append(np.zeros(4000, int))
+    return np.concatenate(pts).astype(np.float32), np.concatenate(inst).astype(np.int32)
+
+
+def write_result(out: Path, features: bool = True) -> Path:
+    points, inst = _boxes(np.random.default_rng(0))
+    arrays = {"frame_ids": np.arange(3, dtype=np.int32)}
+    if features:
+        arrays["features"] = np.eye(4, dtype=np.float32)
+    summary = {"scene": "boxes", "embedder": "toy", "counts": {"instances": 4}}
+    write_segmentation(out, "boxes", points, inst, np.array([0.9, 0.8, 0.7, 0.6]),
+                       np.array([2, 4, 5, 7]), arrays, summary)  # fmt: skip
+    return out
+
+
+def test_load_result_rank_and_pick(tmp_path: Path) -> None:
+    d = load_result(write_result(tmp_path / "out"))
+    assert d.scene == "boxes" and d.n_instances == 4 and d.embedder == "toy"
+    assert d.label_names == ["chair", "table", "door", "cabinet"]
+    assert d.features is not None and d.rgb is None
+    ids, sims = rank(d.features, ToyEmbedder().embed_texts(["a door"])[0], 2)
+    assert ids[0] == 3 and sims[0] == pytest.approx(1.0)
+    # A ray straight down onto box 2 picks one of its points (the top-most).
+    idx = ray_pick(d.points, (2.5, 0.5, 5.0), (0, 0, -1), 0.05)
+    assert d.point_instance[idx] == 2
+    assert ray_pick(d.points, (9, 9, 5), (0, 0, 1), 0.05) == -1
+
+
+def test_load_result_errors(tmp_path: Path) -> None:
+    with pytest.raises(SceneError, match="summary.json: missing"):
+        load_result(tmp_path)
+    out = write_result(tmp_path / "out")
+    (out / "boxes_instances.ply").unlink()
+    with pytest.raises(SceneError, match="boxes_instances.ply"):
+        load_result(out)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_viewer_without_features_says_semantics_missing(tmp_path: Path) -> None:
+    v = Viewer(load_result(write_result(tmp_path / "out", features=False)),
+               ViewConfig(port=_free_port()))  # fmt: skip
+    try:
+        assert v.query_box.disabled and "Semantics missing" in v.answer.content
+        assert v.run_query("chair") == []
+        v.highlight((2,))
+        assert v.highlighted == (2,) and "#2 table" in v._selection.content
+    finally:
+        v.close()
+
+
+def test_view_cli_rejects_a_non_result(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from re0.cli import main
+
+    assert main(["view", str(tmp_path), "--port", str(_free_port())]) == 2
+    assert "summary.json: missing" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------
+# The page in headless chromium
+
+
+@pytest.fixture
+def page_of() -> Iterator[Callable[[int], object]]:
+    if not CHROMIUM.exists():
+        pytest.skip("/usr/bin/chromium missing (apt-get install chromium; see README)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed")
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM),
+            headless=True,
+            # Software WebGL: headless chromium has no GPU here.
+            args=[
+                "--no-sandbox",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+                "--ignore-gpu-blocklist",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--no-first-run",
+            ],  # fmt: skip
+        )
+
+        def open_page(port: int) -> object:
+            page = browser.new_page(viewport={"width": 1000, "height": 700})
+            page.goto(f"http://127.0.0.1:{port}/")
+            page.wait_for_selector("canvas", timeout=20_000)
+            return page
+
+        try:
+            yield open_page
+        finally:
+            browser.close()
+
+
+def _canvas(page: object) -> np.ndarray:
+    """The 3D view (left of the panel, below the toasts) of a screenshot, as RGB."""
+    from PIL import Image
+
+    png = page.screenshot()  # type: ignore[attr-defined]
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+    return img[220:680, 20:640]
+
+
+def _colourful(img: np.ndarray) -> float:
+    """Fraction of saturated pixels (instance colours; background and UI are grey)."""
+    return float(((img.max(axis=2) - img.min(axis=2)) > 60).mean())
+
+
+def _keep(page: object, name: str) -> None:
+    """Save a full screenshot to $RE0_VIEW_SHOTS/<name>.png, when set (to look at)."""
+    if folder := os.environ.get("RE0_VIEW_SHOTS"):
+        page.screenshot(path=str(Path(folder) / f"{name}.png"))  # type: ignore[attr-defined]
+
+
+def _wait(cond: Callable[[], bool], timeout: float = 15.0) -> bool:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if cond():
+            return True
+        time.sleep(0.2)
+    return cond()
+
+
+def test_browser_renders_highlights_and_queries(
+    tmp_path: Path, page_of: Callable[[int], object]
+) -> None:
+    viewer = Viewer(load_result(write_result(tmp_path / "out")),
+                    ViewConfig(port=_free_port(), top=1, point_size=0.05),
+                    embedder=ToyEmbedder())  # fmt: skip
+    try:
+        page = page_of(viewer.port)
+        # The cloud arrives over the websocket after the page: wait until it is drawn.
+        assert _wait(lambda: _colourful(_canvas(page)) > 0.02), "point cloud not rendered"
+        time.sleep(0.5)
+        shot_all = _canvas(page)
+        assert shot_all.std() > 20  # not blank
+        _keep(page, "all")
+
+        # Click the panel entry of instance 2: it, and only it, is highlighted.
+        page.get_by_role("button", name="#2 table").click()  # type: ignore[attr-defined]
+        assert _wait(lambda: viewer.highlighted == (2,))
+        assert _wait(lambda: _colourful(_canvas(page)) < 0.8 * _colourful(shot_all))
+        shot_two = _canvas(page)
+        _keep(page, "clicked")
+
+        # A query for "door" highlights instance 3 instead.
+        # viser's label "for" points at no element: find the input in the label's row.
+        row = "xpath=//label[normalize-space()='Query']/ancestor::div[.//input][1]//input"
+        box = page.locator(row)  # type: ignore[attr-defined]
+        box.fill("a door")
+        page.get_by_role("button", name="Search").click()  # type: ignore[attr-defined]
+        assert _wait(lambda: viewer.highlighted == (3,)), viewer.highlighted
+        assert _wait(lambda: np.abs(_canvas(page) - shot_two).mean() > 1.0)
+        assert _wait(lambda: page.get_by_text("similarity 1.000").count() > 0)  # type: ignore[attr-defined]
+        _keep(page, "query")
+        summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+        assert summary["scene"] == "boxes"
+    finally:
+        viewer.close()
