@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTHON ?= python3
 
-.PHONY: demo test lint models clean-venv bench
+.PHONY: demo test lint models clean-venv bench browser
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,7 +26,24 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check src tests benchmarks
 	$(VENV)/bin/mypy src
 
-test: models lint
+# The browser test of `re0 view` drives Debian's chromium (Playwright, no browser
+# download). Installing it needs root (or password-less sudo); without either the test
+# skips and says why.
+browser:
+	@if [ -x /usr/bin/chromium ]; then :; \
+	elif ! command -v apt-get >/dev/null; then \
+	  echo "make: no /usr/bin/chromium and no apt-get: the re0 view browser test will skip"; \
+	elif [ "$$(id -u)" = 0 ]; then \
+	  export DEBIAN_FRONTEND=noninteractive; \
+	  apt-get install -y -q chromium || { apt-get update -q && apt-get install -y -q chromium; }; \
+	elif sudo -n true 2>/dev/null; then \
+	  sudo apt-get install -y -q chromium || { sudo apt-get update -q && sudo apt-get install -y -q chromium; }; \
+	else \
+	  echo "make: /usr/bin/chromium missing and no root: the re0 view browser test will skip" \
+	       "(sudo apt-get install chromium)"; \
+	fi
+
+test: models lint browser
 	$(VENV)/bin/pytest -q -n 2 tests
 
 bench: $(STAMP)
