@@ -49,6 +49,7 @@ def topdown_png(
     size: int = 800,
     z_max: float | None = None,
     cell: float = 0.025,
+    marks: list[tuple[float, float, str]] | None = None,
 ) -> bytes:
     """A top-down quick look: each pixel shows the highest point above it.
 
@@ -64,6 +65,8 @@ def topdown_png(
     cell : float
         Metres per cell: about the point spacing of a fused scan, so surfaces come out
         solid rather than as dots.
+    marks : list of (x, y, text), optional
+        Texts written at these world positions (instance numbers and labels).
 
     Returns
     -------
@@ -93,8 +96,19 @@ def topdown_png(
         img = img.reshape(h, w, 3)
         rep = max(1, size // max(h, w))
         img = np.repeat(np.repeat(img, rep, axis=0), rep, axis=1)
+    pic = Image.fromarray(img)
+    if marks and points.shape[0]:
+        from PIL import ImageDraw
+
+        draw = ImageDraw.Draw(pic)
+        for x, y, text in marks:
+            u = (x - lo[0]) * scale * rep
+            v = (hi[1] - y) * scale * rep
+            # Dark text on a light halo: readable over any instance colour.
+            draw.text((u, v), text, fill=(0, 0, 0), anchor="mm", stroke_width=2,
+                      stroke_fill=(255, 255, 255))  # fmt: skip
     buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG")
+    pic.save(buf, format="PNG")
     return buf.getvalue()
 
 
@@ -137,6 +151,32 @@ def _write_extra_plys(
             write_ply(stage / "instances" / f"{scene_name}_{k:03d}.ply", points[idx], rgb[idx])
         names["instances_dir"] = out / "instances"
     return names
+
+
+def topdown_marks(
+    points: np.ndarray, point_instance: np.ndarray, labels: np.ndarray, most: int = 40
+) -> list[tuple[float, float, str]]:
+    """``(x, y, "k name")`` at the median x, y of each instance, for the ``most``
+    instances with the most points (walls and floor included: they are labelled too)."""
+    from re0.evaluate.classes import SCANNET200_CLASSES
+
+    names = dict(SCANNET200_CLASSES)
+    k = labels.shape[0]
+    if k == 0:
+        return []
+    counts = np.bincount(point_instance, minlength=k + 1)[1:]
+    keep = np.sort(np.argsort(-counts, kind="stable")[:most]) + 1
+    order = np.argsort(point_instance, kind="stable")
+    bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
+    marks = []
+    for i in keep.tolist():
+        idx = order[bounds[i - 1] : bounds[i]]
+        if idx.size == 0:
+            continue
+        x, y = np.median(points[idx, :2], axis=0).tolist()
+        name = names.get(int(labels[i - 1]), "") if labels[i - 1] > 0 else ""
+        marks.append((float(x), float(y), f"{i} {name}".strip()))
+    return marks
 
 
 def mask_file_bytes(mask: np.ndarray) -> bytes:
@@ -257,7 +297,8 @@ def write_segmentation(
         names["ply"] = out / f"{scene_name}_instances.ply"
         names.update(_write_extra_plys(stage, out, scene_name, points, point_instance, lab,
                                        colors, fused_colors, export_instances))  # fmt: skip
-        _write_bytes(stage / f"{scene_name}_topdown.png", topdown_png(points, colors))
+        topdown = topdown_png(points, colors, marks=topdown_marks(points, point_instance, lab))
+        _write_bytes(stage / f"{scene_name}_topdown.png", topdown)
         names["topdown"] = out / f"{scene_name}_topdown.png"
         summary = dict(summary)
         summary["outputs"] = {key: str(p) for key, p in names.items()}
