@@ -113,3 +113,17 @@ def test_batch_finds_every_layout(synth: SynthScene, scans: Path, tmp_path: Path
     assert main([*argv, "--workers", "1", *STEP]) == 0
     for name in ("kitchen7", "phone"):
         assert (tmp_path / "o" / name / f"{name}_fused.ply").is_file()
+
+
+def test_masks_command_reads_any_layout(synth: SynthScene, scans: Path, tmp_path: Path) -> None:
+    """``re0 masks`` on a TUM scan writes label PNGs under the reader's frame ids, and
+    ``--masks precomputed:`` reads them back (no cloud is fused for masks alone)."""
+    k = ["--intrinsics", _intrinsics(synth)]
+    masks = tmp_path / "m"
+    assert main(["masks", str(scans / "captum"), "--out", str(masks), "--masks", "oracle",
+                 "--quiet", *STEP, *k]) == 0  # fmt: skip
+    assert sorted(int(p.stem) for p in masks.glob("*.png")) == list(range(0, FRAMES, 5))
+    out = tmp_path / "out"
+    assert main(["segment", str(scans / "captum"), "--out", str(out), "--masks",
+                 f"precomputed:{masks}", "--quiet", *STEP, *k]) == 0  # fmt: skip
+    assert _ap(synth, out, "captum")["AP50"] >= 0.95
