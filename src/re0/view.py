@@ -295,7 +295,7 @@ class Viewer:
         # Look down at the room from a raised corner, like the top-down quick look.
         srv.initial_camera.look_at = tuple(centre.tolist())
         srv.initial_camera.position = tuple(
-            (centre + np.array([0.55, -0.75, 0.85]) * max(extent, 1.0)).tolist()
+            (centre + np.array([0.3, -0.42, 0.5]) * max(extent, 1.0)).tolist()
         )
         self.cloud = srv.scene.add_point_cloud(
             "/scene",
