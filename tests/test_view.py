@@ -77,6 +77,16 @@ def test_load_result_rank_and_pick(tmp_path: Path) -> None:
     assert ray_pick(d.points, (9, 9, 5), (0, 0, 1), 0.05) == -1
 
 
+def test_label_names_from_the_semantics_summary(tmp_path: Path) -> None:
+    out = write_result(tmp_path / "out")
+    summary = json.loads((out / "summary.json").read_text())
+    summary["semantics"] = {"embedder": "clip:tiny"}
+    summary["instances"] = [{"id": i, "name": n} for i, n in enumerate("abcd", 1)]
+    (out / "summary.json").write_text(json.dumps(summary))
+    d = load_result(out)
+    assert d.label_names == ["a", "b", "c", "d"] and d.embedder == "clip:tiny"
+
+
 def test_load_result_errors(tmp_path: Path) -> None:
     with pytest.raises(SceneError, match="summary.json: missing"):
         load_result(tmp_path)

@@ -107,7 +107,7 @@ def _class_names() -> dict[int, str]:
 def _embedder_spec(summary: dict[str, Any]) -> str | None:
     """The embedder the scene was segmented with, wherever ``summary.json`` keeps it."""
     config = summary.get("config") or {}
-    for where in (summary, summary.get("semantics") or {}, config, config.get("semantics") or {}):
+    for where in (summary.get("semantics") or {}, summary, config.get("semantics") or {}, config):
         spec = where.get("embedder") if isinstance(where, dict) else None
         if isinstance(spec, str) and spec and spec != "none":
             return spec
@@ -117,8 +117,12 @@ def _embedder_spec(summary: dict[str, Any]) -> str | None:
 
 
 def _names_from(npz: Any, summary: dict[str, Any], labels: np.ndarray) -> list[str]:
-    """Label names: ``label_names`` in the npz, else the ScanNet200 name of each id."""
+    """Label names: ``summary.json["instances"][i]["name"]`` (semantics writes them, for
+    any vocabulary), else ``label_names`` in the npz, else the ScanNet200 name of each id."""
     k = labels.shape[0]
+    listed = summary.get("instances")
+    if isinstance(listed, list) and len(listed) == k and all(isinstance(e, dict) for e in listed):
+        return [str(e.get("name") or "") for e in listed]
     if "label_names" in npz.files and npz["label_names"].shape == (k,):
         return [str(v) for v in npz["label_names"].tolist()]
     names = _class_names()
