@@ -98,7 +98,7 @@ def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFi
         ("corrupt_png", "depth/1.png: corrupt"),
         ("truncated_png", "depth/1.png: corrupt"),
         ("rgb_depth", "depth/1.png: depth must be a single-channel"),
-        ("empty", "no frames"),
+        ("empty", "unknown scan layout"),
         ("out_is_file", "not a folder"),
     ],
 )

@@ -49,6 +49,7 @@ def topdown_png(
     size: int = 800,
     z_max: float | None = None,
     cell: float = 0.025,
+    marks: list[tuple[float, float, str]] | None = None,
 ) -> bytes:
     """A top-down quick look: each pixel shows the highest point above it.
 
@@ -64,6 +65,8 @@ def topdown_png(
     cell : float
         Metres per cell: about the point spacing of a fused scan, so surfaces come out
         solid rather than as dots.
+    marks : list of (x, y, text), optional
+        Texts written at these world positions (instance numbers and labels).
 
     Returns
     -------
@@ -93,9 +96,87 @@ def topdown_png(
         img = img.reshape(h, w, 3)
         rep = max(1, size // max(h, w))
         img = np.repeat(np.repeat(img, rep, axis=0), rep, axis=1)
+    pic = Image.fromarray(img)
+    if marks and points.shape[0]:
+        from PIL import ImageDraw
+
+        draw = ImageDraw.Draw(pic)
+        for x, y, text in marks:
+            u = (x - lo[0]) * scale * rep
+            v = (hi[1] - y) * scale * rep
+            # Dark text on a light halo: readable over any instance colour.
+            draw.text((u, v), text, fill=(0, 0, 0), anchor="mm", stroke_width=2,
+                      stroke_fill=(255, 255, 255))  # fmt: skip
     buf = io.BytesIO()
-    Image.fromarray(img).save(buf, format="PNG")
+    pic.save(buf, format="PNG")
     return buf.getvalue()
+
+
+def label_colors(labels: np.ndarray) -> np.ndarray:
+    """(len(labels), 3) uint8: a colour per class id, the same id the same colour in
+    every scene (row ``id`` of :func:`instance_colors`); id 0 (unknown) is grey."""
+    labels = np.asarray(labels, np.int64)
+    return instance_colors(int(labels.max(initial=0)))[np.maximum(labels, 0)]
+
+
+def _write_extra_plys(
+    stage: Path,
+    out: Path,
+    scene_name: str,
+    points: np.ndarray,
+    point_instance: np.ndarray,
+    labels: np.ndarray,
+    instance_rgb: np.ndarray,
+    fused_colors: np.ndarray | None,
+    export_instances: bool,
+) -> dict[str, Path]:
+    """The label PLY, the fused cloud and the per-instance PLYs, into ``stage``."""
+    names: dict[str, Path] = {}
+    # Label of each point through its instance (0 = no instance or unknown class).
+    point_label = np.r_[0, labels][point_instance]
+    write_ply(stage / f"{scene_name}_labels.ply", points, label_colors(point_label))
+    names["labels_ply"] = out / f"{scene_name}_labels.ply"
+    if fused_colors is not None:
+        write_ply(stage / f"{scene_name}_fused.ply", points, fused_colors,
+                  comments=["re0: fused from the depth frames"])  # fmt: skip
+        names["fused_ply"] = out / f"{scene_name}_fused.ply"
+    if export_instances:
+        (stage / "instances").mkdir()
+        rgb = instance_rgb if fused_colors is None else fused_colors
+        # One sort groups the points of every instance: no pass over the cloud per instance.
+        order = np.argsort(point_instance, kind="stable")
+        bounds = np.searchsorted(point_instance[order], np.arange(1, labels.size + 2))
+        for k in range(1, labels.size + 1):
+            idx = order[bounds[k - 1] : bounds[k]]
+            write_ply(stage / "instances" / f"{scene_name}_{k:03d}.ply", points[idx], rgb[idx])
+        names["instances_dir"] = out / "instances"
+    return names
+
+
+def topdown_marks(
+    points: np.ndarray, point_instance: np.ndarray, labels: np.ndarray, most: int = 40
+) -> list[tuple[float, float, str]]:
+    """``(x, y, "k name")`` at the median x, y of each instance, for the ``most``
+    instances with the most points (walls and floor included: they are labelled too)."""
+    from re0.evaluate.classes import SCANNET200_CLASSES
+
+    names = dict(SCANNET200_CLASSES)
+    k = labels.shape[0]
+    if k == 0:
+        return []
+    counts = np.bincount(point_instance, minlength=k + 1)[1:]
+    keep = np.sort(np.argsort(-counts, kind="stable")[:most]) + 1
+    order = np.argsort(point_instance, kind="stable")
+    bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
+    marks = []
+    for i in keep.tolist():
+        idx = order[bounds[i - 1] : bounds[i]]
+        if idx.size == 0:
+            continue
+        x, y = np.median(points[idx, :2], axis=0).tolist()
+        name = names.get(int(labels[i - 1]), "") if labels[i - 1] > 0 else ""
+        marks.append((float(x), float(y), f"{i} {name}".strip()))
+    return marks
 
 
 def mask_file_bytes(mask: np.ndarray) -> bytes:
@@ -154,6 +235,9 @@ def write_segmentation(
     labels: np.ndarray | None,
     arrays: dict[str, np.ndarray],
     summary: dict[str, Any],
+    *,
+    fused_colors: np.ndarray | None = None,
+    export_instances: bool = False,
 ) -> dict[str, Path]:
     """Write all outputs of one scene atomically.
 
@@ -173,6 +257,12 @@ def write_segmentation(
         Extra arrays for ``instances.npz``.
     summary : dict
         Contents of ``summary.json`` (paths written are added).
+    fused_colors : (N, 3) uint8, optional
+        The scene's own colours when its cloud was fused from depth: ``points`` with
+        them are written as ``<scene>_fused.ply``, the cloud the other outputs index.
+    export_instances : bool
+        Also write ``instances/<scene>_NNN.ply``, the points of each instance in their
+        scene colours (``fused_colors``) or, without those, the instance colour.
     """
     out = prepare_out_dir(out)
     # Staging folders of a run that was killed: never part of the outputs, so remove.
@@ -205,7 +295,10 @@ def write_segmentation(
         colors = instance_colors(k)[point_instance]
         write_ply(stage / f"{scene_name}_instances.ply", points, colors)
         names["ply"] = out / f"{scene_name}_instances.ply"
-        _write_bytes(stage / f"{scene_name}_topdown.png", topdown_png(points, colors))
+        names.update(_write_extra_plys(stage, out, scene_name, points, point_instance, lab,
+                                       colors, fused_colors, export_instances))  # fmt: skip
+        topdown = topdown_png(points, colors, marks=topdown_marks(points, point_instance, lab))
+        _write_bytes(stage / f"{scene_name}_topdown.png", topdown)
         names["topdown"] = out / f"{scene_name}_topdown.png"
         summary = dict(summary)
         summary["outputs"] = {key: str(p) for key, p in names.items()}
@@ -215,11 +308,14 @@ def write_segmentation(
         final_summary = out / "summary.json"
         if final_summary.exists():
             final_summary.unlink()
-        old_masks = out / "pred_mask"
-        if old_masks.exists():
-            trash = Path(tempfile.mkdtemp(prefix=".re0-old-", dir=out))
-            old_masks.rename(trash / "pred_mask")
-            shutil.rmtree(trash, ignore_errors=True)
+        # Folders cannot be replaced in one rename: move the old ones aside first. An old
+        # instances/ goes even when this run exports none, so no stale PLYs remain.
+        for sub in ("pred_mask", "instances"):
+            old = out / sub
+            if old.exists():
+                trash = Path(tempfile.mkdtemp(prefix=".re0-old-", dir=out))
+                old.rename(trash / sub)
+                shutil.rmtree(trash, ignore_errors=True)
         for p in stage.iterdir():
             if p.name != "summary.json":
                 os.replace(p, out / p.name)
