@@ -53,7 +53,9 @@ def main() -> int:
         cmd = [sys.executable, "-c", code, "segment", str(scene), "--out", str(out)]
         cmd += ["--masks", "oracle", "--frame-step", str(args.frame_step), "--size", size]
         t0 = time.perf_counter()
-        proc = subprocess.run([*cmd, "--quiet"], check=True, capture_output=True, text=True)
+        proc = subprocess.run([*cmd, "--quiet"], capture_output=True, text=True)
+        if proc.returncode:
+            sys.exit(f"{size}: re0 segment failed:\n{proc.stderr}")
         secs = time.perf_counter() - t0
         # ru_maxrss of the child itself (KiB on Linux), not of every child so far.
         peak = int(proc.stderr.strip().splitlines()[-1]) / 1024

@@ -1,17 +1,10 @@
 """Depth fusion: points on the surfaces, colours averaged, views counted, memory bounded.
 
-The 1000-frame memory benchmark runs in a subprocess when ``RE0_FUSE_BENCH=1``, or
-directly: ``.venv/bin/python tests/test_fuse.py [FRAMES]`` prints peak RSS and time.
+The 1000-frame memory figure is a benchmark: ``benchmarks/bench_fuse.py``.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import resource
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -105,69 +98,3 @@ def test_single_frame_keeps_its_points_and_depth_cut() -> None:
     assert near[:, 2].max() < 2.1 and near.shape[0] < points.shape[0]
     with pytest.raises(ValueError, match="min_views"):
         FuseConfig(min_views=0)
-
-
-# --------------------------------------------------------------------------------------
-# Memory benchmark: 1000 frames of 640 x 480 depth in a 6 x 5 x 3 m room.
-
-
-def _room_frames(n: int, size: tuple[int, int] = (480, 640)) -> Iterator[Frame]:
-    """A camera circling inside a box room; depth ray-cast to the walls with Kinect-like
-    noise (sigma = 2.5 mm * z^2) and 2% random holes; colours from a 10 cm checker."""
-    h, w = size
-    k = Intrinsics(525.0 * w / 640, 525.0 * h / 480, (w - 1) / 2, (h - 1) / 2, w, h)
-    lo, hi = np.zeros(3), np.array([6.0, 5.0, 3.0])
-    v, u = np.mgrid[0:h, 0:w]
-    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, float)], -1)
-    rng = np.random.default_rng(0)
-    for i in range(n):
-        a = 2 * np.pi * i / n * 3
-        c = np.array([3 + 1.5 * np.cos(a), 2.5 + 1.2 * np.sin(a), 1.4 + 0.2 * np.sin(5 * a)])
-        yaw, pitch = a + np.pi / 2 + 0.5 * np.sin(7 * a), -0.3 + 0.2 * np.cos(3 * a)
-        # Camera looks along +x of its yaw, OpenCV axes: z forward, y down.
-        fwd = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)])
-        right = np.cross(fwd, [0, 0, 1.0])
-        right /= np.linalg.norm(right)
-        down = np.cross(fwd, right)
-        pose = np.eye(4)
-        pose[:3, :3] = np.stack([right, down, fwd], 1)
-        pose[:3, 3] = c
-        d = rays @ pose[:3, :3].T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.where(d > 0, (hi - c) / d, (lo - c) / d)
-        z = np.nanmin(np.where(np.isfinite(t) & (t > 0), t, np.inf), -1).astype(np.float32)
-        z += rng.standard_normal(z.shape, np.float32) * np.float32(0.0025) * z * z
-        z[rng.random(z.shape) < 0.02] = 0
-        p = c + d * z[..., None]
-        check = (np.floor(p * 10).astype(np.int64).sum(-1) % 2).astype(np.uint8)
-        color = np.stack([check * 200 + 30, 120 - check * 60, np.full_like(check, 90)], -1)
-        yield Frame(i, color, z, pose, k)
-
-
-def bench(n: int = 1000) -> dict[str, float]:
-    """Fuse ``n`` synthetic 640 x 480 frames; peak RSS (MiB) and seconds."""
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    t0 = time.perf_counter()
-    points, _ = fuse_point_cloud(_room_frames(n))
-    secs = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {
-        "frames": n,
-        "points": int(points.shape[0]),
-        "seconds": round(secs, 1),
-        "rss_before_mib": round(base),
-        "peak_rss_mib": round(peak),
-    }
-
-
-@pytest.mark.skipif(os.environ.get("RE0_FUSE_BENCH") != "1", reason="set RE0_FUSE_BENCH=1")
-def test_1000_frames_peak_memory_under_3gb() -> None:
-    out = subprocess.run(
-        [sys.executable, __file__, "1000"], capture_output=True, text=True, check=True
-    )
-    stats = json.loads(out.stdout.strip().splitlines()[-1])
-    assert stats["peak_rss_mib"] < 3 * 1024, stats
-
-
-if __name__ == "__main__":
-    print(json.dumps(bench(int(sys.argv[1]) if len(sys.argv) > 1 else 1000)))
