@@ -7,6 +7,7 @@ and exit with status 2; anything else is a bug and shows its traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -114,6 +115,7 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         default=FilterConfig.min_points,
         help=doc(FilterConfig, "min_points"),
     )
+    add_semantics_options(p)
     g = p.add_argument_group("2D masks")
     g.add_argument(
         "--masks",
@@ -127,6 +129,20 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         "--no-cache", action="store_true", help="recompute masks even when the mask cache has them"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_semantics_options(p: argparse.ArgumentParser) -> None:
+    """``--embedder``, ``--vocab`` and the fusion's K_scale (help from the dataclasses)."""
+    from re0.pipeline import SegmentConfig
+    from re0.semantics.fusion import FusionConfig
+
+    g = p.add_argument_group("semantics")
+    g.add_argument("--embedder", default=SegmentConfig.embedder, metavar="SPEC",
+                   help=doc(SegmentConfig, "embedder"))  # fmt: skip
+    g.add_argument("--vocab", type=Path, default=None, metavar="FILE",
+                   help=doc(SegmentConfig, "vocab", "ScanNet200"))  # fmt: skip
+    g.add_argument("--k-scale", type=int, default=FusionConfig.k_scale,
+                   help=doc(FusionConfig, "k_scale"))  # fmt: skip
 
 
 def segment_config(args: argparse.Namespace) -> Any:
@@ -143,6 +159,13 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
+    # getattr: namespaces built by older batch fingerprints or by hand lack these.
+    cfg.embedder = getattr(args, "embedder", None) or cfg.embedder
+    vocab = getattr(args, "vocab", None)
+    cfg.vocab = None if vocab is None else str(vocab)
+    # A view is "valid" for the fusion by the same k_proj as for the merge (Eq. 6).
+    cfg.fusion.k_proj = args.k_proj
+    cfg.fusion.k_scale = getattr(args, "k_scale", cfg.fusion.k_scale)
     cfg.apply_method()
     if args.min_support is not None:
         cfg.merge.min_support = args.min_support
@@ -167,6 +190,29 @@ def cached(provider: Any, spec: str, no_cache: bool) -> Any:
     return CachedProvider(provider, enabled=not no_cache)
 
 
+@functools.cache
+def load_embedder(spec: str) -> Any:
+    """``make_embedder`` once per process: a batch worker reuses it across scenes."""
+    from re0.semantics.embedders import make_embedder
+
+    return make_embedder(spec)
+
+
+def semantics_outputs(
+    scene: Any, result: Any, cfg: Any, embedder: Any, vocab: Any
+) -> tuple[Any, Any, dict[str, np.ndarray], dict[str, Any], dict[str, float]]:
+    """Labels, confidences, npz arrays, summary entries and seconds of the semantics
+    stage; with no embedder (``--embedder none``) labels 0 and the 3D scores."""
+    if embedder is None:
+        return None, result.scores, {}, {}, {}
+    from re0.semantics.stage import run_semantics, semantic_arrays, semantic_summary
+
+    sem = run_semantics(scene, result, embedder, vocab, cfg.fusion)
+    arrays = semantic_arrays(sem, result.scores)
+    info = semantic_summary(sem, cfg.embedder, result.point_instance, result.scores)
+    return sem.labels.labels, sem.confidence, arrays, info, sem.seconds
+
+
 def run_segment(
     scene_dir: Path, out: Path, args: argparse.Namespace, fingerprint: str | None = None
 ) -> dict[str, Any]:
@@ -175,9 +221,14 @@ def run_segment(
     from re0.outputs import prepare_out_dir, write_segmentation
     from re0.pipeline import segment
     from re0.scene.scannet import read_scannet
+    from re0.semantics.labels import make_vocab
 
     cfg = segment_config(args)
     prepare_out_dir(out)
+    vocab = make_vocab(cfg.vocab)  # before any work: a bad file fails at once
+    t0 = time.perf_counter()
+    embedder = load_embedder(cfg.embedder)
+    load_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     scene = read_scannet(scene_dir, cfg.read)
     open_s = time.perf_counter() - t0
@@ -186,7 +237,12 @@ def run_segment(
         print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
     provider = cached(make_provider(spec, scene, noise_seed=args.noise_seed), spec, args.no_cache)
     result = segment(scene, provider, cfg, progress=False if args.quiet else None)
-    seconds = {"open": open_s, **result.seconds}
+    labels, confidence, arrays, sem_info, sem_s = semantics_outputs(
+        scene, result, cfg, embedder, vocab
+    )
+    seconds = {"open": open_s, **result.seconds, **sem_s}
+    if embedder is not None:
+        seconds["embedder_load"] = load_s
     t0 = time.perf_counter()
     summary: dict[str, Any] = {
         "re0_version": __version__,
@@ -198,15 +254,16 @@ def run_segment(
         "config": cfg.to_dict(),
         "skipped_frames": {str(k): v for k, v in scene.skipped.items()},
         "fingerprint": fingerprint,
+        **sem_info,
     }
     write_segmentation(
         out,
         scene.name,
         scene.points,
         result.point_instance,
-        result.scores,
-        None,
-        {"frame_ids": np.asarray(result.frame_ids, dtype=np.int32)},
+        confidence,
+        labels,
+        {"frame_ids": np.asarray(result.frame_ids, dtype=np.int32), **arrays},
         summary,
     )
     seconds["write"] = time.perf_counter() - t0
@@ -402,6 +459,55 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- query
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    from re0.semantics import search
+
+    seg = search.load_output(args.out)
+    embedder = load_embedder(args.embedder or seg.embedder_spec)
+    hits = search.rank_instances(seg, args.text, embedder, args.top)
+    extra = []
+    if args.save_crops is not None:
+        files = search.save_crops(seg, hits, args.save_crops)
+        extra.append(f"{len(files)} crops written to {args.save_crops}")
+    if args.ply is not None:
+        search.write_hits_ply(seg, hits, args.ply)
+        extra.append(f"hits highlighted in {args.ply}")
+    if args.json:
+        print(json.dumps(search.hits_json(args.text, hits, seg), indent=2))
+    else:
+        print(f"{'rank':>4} {'instance':>8} {'score':>7} {'points':>7} {'frame':>6}  label")
+        for h in hits:
+            print(f"{h.rank:>4} {h.instance:>8} {h.score:>7.3f} {h.points:>7} "
+                  f"{h.best_frame:>6}  {h.label}")  # fmt: skip
+    for line in extra:
+        print(line, file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def add_query_parser(sub: Any) -> None:
+    s = sub.add_parser(
+        "query",
+        help="find the instances of a segmentation that match a text",
+        description="Rank the instances of a re0 segment output folder by the cosine "
+        "similarity of their fused image-text feature to TEXT (embedded by the embedder "
+        "that made the features).",
+    )
+    s.add_argument("out", type=Path, help="output folder of re0 segment")
+    s.add_argument("text", help='what to look for, e.g. "office chair"')
+    s.add_argument("--top", type=int, default=5, help="hits to show; 0 = all (default: 5)")
+    s.add_argument("--json", action="store_true", help="print the hits as JSON")
+    s.add_argument("--save-crops", type=Path, default=None, metavar="DIR",
+                   help="write the crops that made each hit's feature to DIR")  # fmt: skip
+    s.add_argument("--ply", type=Path, default=None, metavar="FILE",
+                   help="write the scene with the hits in red (best) to yellow")  # fmt: skip
+    s.add_argument("--embedder", default=None, metavar="SPEC",
+                   help="override the embedder recorded in summary.json")  # fmt: skip
+    s.set_defaults(func=cmd_query)
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -556,6 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="scene seed (default: 0)")
     add_segment_options(s)
     s.set_defaults(func=cmd_demo)
+    add_query_parser(sub)
     return p
 
 

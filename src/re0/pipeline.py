@@ -28,6 +28,7 @@ from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.scene.scannet import ReadConfig
 from re0.scene.types import Frame, Scene, SceneError
+from re0.semantics.fusion import FusionConfig
 
 METHODS = ("re0", "paper")
 
@@ -44,6 +45,16 @@ class SegmentConfig:
     align: AlignConfig = field(default_factory=AlignConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    embedder: str = "packaged"
+    """Image-text embedder for instance features and labels: ``packaged`` (offline,
+    ImageNet classifier bridged into MiniLM text space), ``clip:NAME_OR_DIR`` (a Hugging
+    Face CLIP from a local folder or hub id) or ``none`` (no semantics, labels 0)."""
+
+    vocab: str | None = None
+    """Class names for labels, one per line or ``id<TAB>name``; plain names get ids
+    1..C in file order (None: ScanNet200's 200 classes with their ids)."""
 
     def apply_method(self) -> SegmentConfig:
         """Set the stage settings that differ between methods."""

@@ -252,7 +252,8 @@ class PackagedEmbedder:
             getattr(self._text, "get_embedding_dimension", None)
             or self._text.get_sentence_embedding_dimension
         )  # renamed in sentence-transformers 6
-        self.dim = int(dim_fn())
+        dim = dim_fn()
+        self.dim = int(dim) if dim is not None else int(self._encode(["x"]).shape[1])
         raw = self._class_embeddings(weights, text_dir, cache)
         # Centre on the mean class embedding, then renormalise: see the module docstring.
         self._mu = raw.mean(axis=0)
@@ -383,6 +384,22 @@ class PackagedEmbedder:
         return l2_normalise(self._prompted(list(texts)) - self._mu)
 
 
+def _hub_reachable(timeout: float = 3.0) -> bool:
+    """Whether the Hugging Face hub answers at all: without this check an offline
+    machine spends ~30 s in the hub client's retries before failing."""
+    import socket
+    from urllib.parse import urlparse
+
+    if os.environ.get("HF_HUB_OFFLINE", "0").lower() in ("1", "true", "yes", "on"):
+        return False
+    host = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co")).hostname
+    try:
+        socket.create_connection((host or "huggingface.co", 443), timeout=timeout).close()
+    except OSError:
+        return False
+    return True
+
+
 def _load_clip(source: str) -> tuple[Any, Any]:
     from transformers import AutoTokenizer, CLIPModel
 
@@ -396,13 +413,23 @@ def _load_clip(source: str) -> tuple[Any, Any]:
     )
     if how is None:
         src = str(local) if local.is_dir() else source
-        try:
-            model = CLIPModel.from_pretrained(src, local_files_only=local.is_dir())
-            tokenizer = AutoTokenizer.from_pretrained(src, local_files_only=local.is_dir())
-            return model.float().eval(), tokenizer
-        except (OSError, ValueError, KeyError) as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            how = f"--embedder clip:{source}: cannot load CLIP ({first[:160]})"
+        # A hub id: the local hub cache first; the network only when it answers.
+        attempts = [True] if local.is_dir() else [True, False]
+        for offline in attempts:
+            if not offline and not _hub_reachable():
+                how = (
+                    f"--embedder clip:{source}: not in the Hugging Face cache and the hub "
+                    f"is unreachable (offline)"
+                )
+                break
+            try:
+                model = CLIPModel.from_pretrained(src, local_files_only=offline)
+                tokenizer = AutoTokenizer.from_pretrained(src, local_files_only=offline)
+                return model.float().eval(), tokenizer
+            except (OSError, ValueError, KeyError) as err:
+                text = str(err).strip()
+                first = text.splitlines()[0] if text else type(err).__name__
+                how = f"--embedder clip:{source}: cannot load CLIP ({first[:160]})"
     raise SceneError(
         f"{how}; download it where a network is (e.g. CLIPModel/CLIPProcessor.from_pretrained"
         f"('{DEFAULT_CLIP}').save_pretrained(DIR), or copy a hub snapshot) and pass "

@@ -448,11 +448,34 @@ def instance_crops(
     list of (h, w, 3) uint8
         View-major, one per lambda.
     """
+    return view_crops(scene, fusion.frames[k], fusion.boxes[k], use_full_res and fusion.full_res)
+
+
+def view_crops(
+    scene: Scene, frames: np.ndarray, boxes: np.ndarray, full_res: bool = True
+) -> list[np.ndarray]:
+    """Crops cut again from stored views (``instances.npz`` ``view_frames``/``view_boxes``).
+
+    Parameters
+    ----------
+    scene : Scene
+    frames : (k_scale,) int
+        Scene frame ids, -1 unused.
+    boxes : (k_scale, L, 4) int
+        ``(x0, y0, x1, y1)`` slice bounds.
+    full_res : bool
+        Boxes are in full-resolution colour pixels (else processing pixels).
+
+    Returns
+    -------
+    list of (h, w, 3) uint8
+        View-major, one per lambda.
+    """
     out: list[np.ndarray] = []
-    for r, fid in enumerate(fusion.frames[k].tolist()):
+    for r, fid in enumerate(np.asarray(frames).tolist()):
         if fid < 0:
             continue
-        image, _ = read_color(scene.load_frame(int(fid)), use_full_res and fusion.full_res)
-        for x0, y0, x1, y1 in fusion.boxes[k, r].tolist():
+        image, _ = read_color(scene.load_frame(int(fid)), full_res)
+        for x0, y0, x1, y1 in np.asarray(boxes[r]).tolist():
             out.append(np.ascontiguousarray(image[y0:y1, x0:x1]))
     return out

@@ -1,0 +1,216 @@
+"""``re0 query``: rank the instances of a finished segmentation by a text.
+
+Reads ``instances.npz`` (``features``, ``view_frames``, ``view_boxes``) and
+``summary.json`` (which embedder made the features, where the scene is) from an output
+folder; the text is embedded by the same embedder, instances rank by cosine similarity.
+The crops of a hit are cut again from the scene's colour images at the stored boxes, so
+they are exactly what the embedder saw.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from re0.scene.types import Scene, SceneError
+
+
+@dataclass
+class Hit:
+    """One ranked instance.
+
+    Attributes
+    ----------
+    rank : int
+        1 = best.
+    instance : int
+        Instance id (1..K, as in ``point_instance``).
+    score : float
+        Cosine similarity of its feature to the text.
+    points : int
+        Its point count.
+    label : str
+        Its vocabulary label (``''`` when unknown).
+    best_frame : int
+        Scene frame id of its best view (-1 when none).
+    best_box : list of int
+        ``(x0, y0, x1, y1)`` of the best view's smallest crop.
+    """
+
+    rank: int
+    instance: int
+    score: float
+    points: int
+    label: str
+    best_frame: int
+    best_box: list[int]
+
+
+@dataclass
+class SegmentationOutput:
+    """What ``re0 query`` needs from an output folder."""
+
+    out: Path
+    arrays: dict[str, np.ndarray]
+    summary: dict[str, Any]
+
+    @property
+    def embedder_spec(self) -> str:
+        return str(self.summary.get("semantics", {}).get("embedder", "packaged"))
+
+
+def load_output(out: Path) -> SegmentationOutput:
+    """Read ``instances.npz`` and ``summary.json``; one-line errors naming the file."""
+    npz, summ = out / "instances.npz", out / "summary.json"
+    for f in (npz, summ):
+        if not f.is_file():
+            raise SceneError(f"{f}: not found (run re0 segment --out {out} first)")
+    try:
+        with np.load(npz) as z:
+            arrays = {k: z[k] for k in z.files}
+        summary = json.loads(summ.read_text())
+    except (OSError, ValueError) as err:
+        raise SceneError(f"{out}: unreadable outputs ({err})") from err
+    if "features" not in arrays:
+        raise SceneError(
+            f"{npz}: no instance features (segmented with --embedder none); "
+            f"rerun re0 segment with --embedder packaged or clip:NAME"
+        )
+    return SegmentationOutput(out, arrays, summary)
+
+
+def rank_instances(
+    seg: SegmentationOutput, text: str, embedder: Any, top: int = 10
+) -> list[Hit]:
+    """The ``top`` instances most similar to ``text`` (all for ``top <= 0``)."""
+    from re0.semantics.labels import query
+
+    feats = seg.arrays["features"]
+    if feats.shape[1] != embedder.dim:
+        raise SceneError(
+            f"{seg.out}: features are {feats.shape[1]}-d but {embedder.name} gives "
+            f"{embedder.dim}-d vectors; query with the embedder that made them "
+            f"(--embedder {seg.embedder_spec})"
+        )
+    k = feats.shape[0]
+    points = np.bincount(seg.arrays["point_instance"].astype(np.int64), minlength=k + 1)[1:]
+    names = {int(i["id"]): str(i.get("name", "")) for i in seg.summary.get("instances", [])}
+    frames, boxes = seg.arrays["view_frames"], seg.arrays["view_boxes"]
+    return [
+        Hit(
+            rank=r + 1,
+            instance=row + 1,
+            score=round(score, 6),
+            points=int(points[row]),
+            label=names.get(row + 1, ""),
+            best_frame=int(frames[row, 0]),
+            best_box=[int(v) for v in boxes[row, 0, 0]],
+        )
+        for r, (row, score) in enumerate(query(feats, embedder, text, top))
+    ]
+
+
+def open_scene(seg: SegmentationOutput) -> Scene:
+    """The segmented scene, read with the frame settings the segmentation used."""
+    from re0.scene.scannet import ReadConfig, read_scannet
+
+    read = dict(seg.summary.get("config", {}).get("read", {}))
+    if "size" in read:
+        read["size"] = tuple(read["size"])
+    scene_dir = Path(seg.summary.get("scene_dir", ""))
+    if not scene_dir.is_dir():
+        raise SceneError(f"{scene_dir}: scene folder of {seg.out} not found (was it moved?)")
+    return read_scannet(scene_dir, ReadConfig(**read))
+
+
+def save_crops(seg: SegmentationOutput, hits: list[Hit], folder: Path) -> list[Path]:
+    """Write each hit's crops as ``rank01_inst005_view1_scale0.png`` (view 1 = best).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from PIL import Image
+
+    from re0.semantics.fusion import view_crops
+
+    scene = open_scene(seg)
+    full_res = bool(seg.summary.get("semantics", {}).get("full_res_crops", True))
+    n_lam = int(seg.arrays["view_boxes"].shape[2])
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for h in hits:
+        row = h.instance - 1
+        frames = seg.arrays["view_frames"][row]
+        crops = view_crops(scene, frames, seg.arrays["view_boxes"][row], full_res)
+        views = [v for v, f in enumerate(frames.tolist()) if f >= 0]
+        for j, crop in enumerate(crops):
+            view, scale = views[j // n_lam] + 1, j % n_lam
+            path = folder / f"rank{h.rank:02d}_inst{h.instance:03d}_view{view}_scale{scale}.png"
+            Image.fromarray(crop).save(path)
+            written.append(path)
+    return written
+
+
+def highlight_colors(
+    colors: np.ndarray, point_instance: np.ndarray, instances: list[int]
+) -> np.ndarray:
+    """Scene colours dimmed to grey, the hits' points painted red (best) to yellow.
+
+    Parameters
+    ----------
+    colors : (N, 3) uint8
+    point_instance : (N,) int
+    instances : list of int
+        Instance ids, best first.
+
+    Returns
+    -------
+    (N, 3) uint8
+    """
+    grey = colors.astype(np.float32).mean(axis=1, keepdims=True)
+    out = np.repeat(0.35 * grey + 90.0, 3, axis=1)
+    n = len(instances)
+    # A table from instance id to the hit's colour: one lookup instead of a loop over hits.
+    table = np.full((int(point_instance.max(initial=0)) + 2, 3), -1.0, dtype=np.float32)
+    for r, inst in enumerate(instances):
+        g = 0.0 if n == 1 else 220.0 * r / (n - 1)
+        table[inst] = (255.0, g, 0.0)
+    paint = table[np.clip(point_instance, 0, table.shape[0] - 1)]
+    hit = paint[:, 0] >= 0
+    out[hit] = paint[hit]
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def write_hits_ply(seg: SegmentationOutput, hits: list[Hit], path: Path) -> Path:
+    """The scene's points with the hits highlighted (:func:`highlight_colors`)."""
+    from re0.scene.ply import read_ply, write_ply
+
+    scene_name = str(seg.summary.get("scene", ""))
+    inst_ply = seg.out / f"{scene_name}_instances.ply"
+    try:
+        scene = open_scene(seg)
+        points, colors = scene.points, scene.colors
+    except SceneError:
+        # The scene moved: the output's own PLY has the same points (instance colours).
+        points, colors = read_ply(inst_ply)
+    pi = seg.arrays["point_instance"]
+    if points.shape[0] != pi.shape[0]:
+        raise SceneError(f"{seg.out}: scene has {points.shape[0]} points, outputs {pi.shape[0]}")
+    write_ply(path, points, highlight_colors(colors, pi, [h.instance for h in hits]))
+    return path
+
+
+def hits_json(text: str, hits: list[Hit], seg: SegmentationOutput) -> dict[str, Any]:
+    """``re0 query --json`` output."""
+    return {
+        "query": text,
+        "scene": seg.summary.get("scene"),
+        "embedder": seg.embedder_spec,
+        "hits": [asdict(h) for h in hits],
+    }
