@@ -375,7 +375,10 @@ class PackagedEmbedder:
             # Zero all but the top_k entries per row (argpartition: O(n * 1000)).
             drop = np.argpartition(-p, self.top_k, axis=1)[:, self.top_k :]
             np.put_along_axis(p, drop, 0.0, axis=1)
-        return l2_normalise(p @ self.class_embeddings)
+        # float64 product, rounded to float32 by l2_normalise: BLAS sgemm picks
+        # thread-count-dependent kernels (1-ulp differences between a Ray worker and the
+        # main process), and outputs must be byte-identical wherever they are computed.
+        return l2_normalise(p.astype(np.float64) @ self.class_embeddings.astype(np.float64))
 
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
         """Texts -> (m, D) float32 unit rows, centred like the class names."""

@@ -192,8 +192,10 @@ def label_instances(
     k = feats.shape[0]
     text = embedder.embed_texts(list(vocab.names))  # (C, D)
     t = float(temperature if temperature is not None else getattr(embedder, "temperature", 0.01))
-    sim = feats @ text.T  # (K, C) cosines
-    prob = _softmax(sim.astype(np.float64) / t, axis=1) if k else np.zeros((0, len(vocab)))
+    # float64: float32 BLAS results depend on the thread count (see embed_images).
+    text64 = text.astype(np.float64)
+    sim = feats.astype(np.float64) @ text64.T  # (K, C) cosines
+    prob = _softmax(sim / t, axis=1) if k else np.zeros((0, len(vocab)))
     best = np.argmax(sim, axis=1) if k else np.zeros(0, dtype=np.int64)
     n_top = min(3, len(vocab))
     top = np.argsort(-prob, axis=1, kind="stable")[:, :n_top]
@@ -205,7 +207,7 @@ def label_instances(
     if crop_features is not None and k:
         crops = np.asarray(crop_features, dtype=np.float32)
         present = np.linalg.norm(crops, axis=2) > 0  # (K, S)
-        crop_best = np.argmax(crops @ text.T, axis=2)  # (K, S)
+        crop_best = np.argmax(crops.astype(np.float64) @ text64.T, axis=2)  # (K, S)
         agree = (crop_best == best[:, None]) & present
         n = present.sum(axis=1)
         agreement = np.where(

@@ -83,9 +83,7 @@ def load_output(out: Path) -> SegmentationOutput:
     return SegmentationOutput(out, arrays, summary)
 
 
-def rank_instances(
-    seg: SegmentationOutput, text: str, embedder: Any, top: int = 10
-) -> list[Hit]:
+def rank_instances(seg: SegmentationOutput, text: str, embedder: Any, top: int = 10) -> list[Hit]:
     """The ``top`` instances most similar to ``text`` (all for ``top <= 0``)."""
     from re0.semantics.labels import query
 
