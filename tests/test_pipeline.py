@@ -72,7 +72,8 @@ def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFi
     root = plane_scene(tmp_path / "p", frames=3)
     out = tmp_path / "out"
     rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle",
-               "--frame-step", "1", "--size", "24x32", "--quiet", "--embedder", "none"])  # fmt: skip
+               "--frame-step", "1", "--size", "24x32", "--quiet",
+               "--embedder", "none"])  # fmt: skip
     assert rc == 0
     npz = np.load(out / "instances.npz")
     assert npz["point_instance"].shape == (80 * 56,)

@@ -295,3 +295,17 @@ def test_query_without_features_is_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--embedder none" in err[0]
     assert main(["query", str(tmp_path / "nowhere"), "chair"]) == 2
+
+
+def test_batch_fingerprint_follows_semantics_options(room: Path, tmp_path: Path) -> None:
+    from re0.batch import fingerprint
+
+    vocab = tmp_path / "v.txt"
+    vocab.write_text("chair\n")
+    base = {"embedder": "packaged", "vocab": None}
+    fp = fingerprint(room, base)
+    assert fingerprint(room, {**base, "embedder": "none"}) != fp
+    with_vocab = fingerprint(room, {**base, "vocab": vocab})
+    assert with_vocab != fp
+    vocab.write_text("table\n")  # same path, other contents
+    assert fingerprint(room, {**base, "vocab": vocab}) != with_vocab

@@ -65,10 +65,22 @@ def find_scenes(root: Path) -> list[Path]:
 
 def fingerprint(scene_dir: Path, options: dict[str, Any]) -> str:
     """Hash of what a scene's result depends on: input files (name, size, mtime), the
-    options, the re0 version. Cheap: no file contents are read."""
+    options, the contents of a ``--vocab`` file and the files of a local ``--embedder
+    clip:DIR``, the re0 version. Cheap: no scene file contents are read."""
     h = hashlib.sha256()
     h.update(__version__.encode())
     h.update(json.dumps(options, sort_keys=True, default=str).encode())
+    # Files that options name: a vocabulary's contents, a local CLIP folder's files.
+    vocab = options.get("vocab")
+    if vocab and Path(vocab).is_file():
+        h.update(Path(vocab).read_bytes())
+    embedder = str(options.get("embedder") or "")
+    clip_dir = Path(embedder[5:]).expanduser() if embedder.startswith("clip:") else None
+    if clip_dir is not None and clip_dir.is_dir():
+        for p in sorted(clip_dir.iterdir()):
+            if p.is_file():
+                st = p.stat()
+                h.update(f"clip/{p.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     for dirpath, dirnames, filenames in os.walk(scene_dir):
         dirnames.sort()
         for name in sorted(filenames):

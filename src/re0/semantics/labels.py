@@ -13,7 +13,7 @@ Confidence of instance k for its label c (what the ScanNet AP ranks by):
   a floor of ``1 / n_crops`` so a single crop still counts. A label that only the
   averaged feature supports, but that most views disagree with, is ranked lower. Without
   crop features the factor is 1.
-- An instance without any view (feature all zero) scores 0.
+- An instance without any view (feature all zero) scores 0 and gets label 0.
 """
 
 from __future__ import annotations
@@ -215,8 +215,11 @@ def label_instances(
         ).astype(np.float64)
     has_view = np.linalg.norm(feats, axis=1) > 0
     scores = np.where(has_view, prob[np.arange(k), best] * agreement, 0.0)
+    # No view, no evidence: label 0 (unknown) rather than the argmax of a zero vector.
+    top_ids[~has_view] = -1
+    top_scores[~has_view] = 0.0
     return Labels(
-        labels=vocab.ids[best].astype(np.int64),
+        labels=np.where(has_view, vocab.ids[best], 0).astype(np.int64),
         scores=scores,
         top_ids=top_ids,
         top_scores=top_scores,
