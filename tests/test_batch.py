@@ -19,6 +19,9 @@ from re0.scene.synth import SynthConfig, write_scene
 
 SMALL = {"frames": 60, "color_size": (120, 160), "depth_size": (60, 80)}
 SEG = ["--masks", "oracle", "--frame-step", "3", "--size", "60x80", "--quiet"]
+# Without semantics where they add only time (loading torch in every worker and every
+# killed run); the determinism test keeps them, features included.
+SEG_3D = [*SEG, "--embedder", "none"]
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +44,7 @@ def test_batch_isolates_failures_then_skips_finished(
     root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     out = tmp_path / "out"
-    argv = ["batch", str(root), "--out", str(out), "--workers", "2", *SEG,
+    argv = ["batch", str(root), "--out", str(out), "--workers", "2", *SEG_3D,
             "--gt", str(root), "--agnostic"]  # fmt: skip
     assert main(argv) == 1  # one scene failed
     text = capsys.readouterr().out
@@ -73,7 +76,7 @@ def test_sigkill_at_any_point_then_rerun_gives_identical_outputs(
     root: Path, tmp_path: Path
 ) -> None:
     scene = root / "room2"
-    cmd = [sys.executable, "-m", "re0.cli", "segment", str(scene), *SEG]
+    cmd = [sys.executable, "-m", "re0.cli", "segment", str(scene), *SEG_3D]
     ref = tmp_path / "ref"
     subprocess.run([*cmd, "--out", str(ref)], check=True, capture_output=True)
     t_full = json.loads((ref / "summary.json").read_text())["seconds"]

@@ -20,7 +20,9 @@ def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _segment_eval(room: Path, tmp: Path, *extra: str) -> dict:
     out = tmp / "out"
-    assert main(["segment", str(room), "--out", str(out), "--quiet", *extra]) == 0
+    # The 3D stage alone (docs/quality.md ranks by the instance score): no semantics.
+    argv = ["segment", str(room), "--out", str(out), "--quiet", "--embedder", "none", *extra]
+    assert main(argv) == 0
     js = tmp / "eval.json"
     assert main(["eval", "--pred", str(out), "--gt", str(room / "gt"), "--agnostic",
                  "--json", str(js)]) == 0  # fmt: skip
