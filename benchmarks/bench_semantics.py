@@ -11,7 +11,9 @@ For each scene (default: a synthetic room, seed 0, written first, and
 - top-1 / top-3 label accuracy: an instance is right when its predicted label (or one
   of its three best) is the most frequent ground-truth class of its points; counted
   over all instances and without walls and floors (which a classifier of objects cannot
-  name), and weighted by points.
+  name), and weighted by points;
+- query retrieval: for each ground-truth class present, ``re0 query`` its name; right
+  when the top hit's points are mostly of that class.
 
 With ``--masks oracle`` the instances are the ground truth's own, so the numbers measure
 the labels alone.
@@ -64,6 +66,25 @@ def accuracy(out: Path, gt_file: Path) -> dict[str, float]:
     }
 
 
+def retrieval(out: Path, gt_file: Path, embedder: object) -> tuple[int, int]:
+    """For each ground-truth class present, query its name: is the top hit's majority
+    ground-truth class that class? Returns (right, classes)."""
+    from re0.evaluate.classes import SCANNET200_CLASSES
+    from re0.evaluate.scannet import read_gt
+    from re0.semantics import search
+
+    names = dict(SCANNET200_CLASSES)
+    seg = search.load_output(out)
+    pi = seg.arrays["point_instance"].astype(np.int64)
+    major = gt_majority(read_gt(gt_file), pi, int(seg.arrays["labels"].shape[0]))
+    present = sorted({int(c) for c in major if c > 0})
+    right = 0
+    for c in present:
+        hits = search.rank_instances(seg, names[c], embedder, 1)
+        right += bool(hits) and int(major[hits[0].instance - 1]) == c
+    return right, len(present)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="*", type=Path)
@@ -99,6 +120,10 @@ def main(argv: list[str] | None = None) -> int:
             for m in ("pred", "gt", "agnostic")
         }
         acc = accuracy(out, gt_dir / f"{scene.name}.txt")
+        from re0.cli import load_embedder
+
+        right, n_cls = retrieval(out, gt_dir / f"{scene.name}.txt", load_embedder(args.embedder))
+        acc["query_right"], acc["query_classes"] = float(right), float(n_cls)
         summary = json.loads((out / "summary.json").read_text())
         rows.append((scene.name, ap_modes, acc, summary["seconds"], wall))
 
@@ -109,11 +134,14 @@ def main(argv: list[str] | None = None) -> int:
             label = {"pred": "mAP", "gt": "mAP_GT", "agnostic": "agnostic"}[m]
             print(f"{name:<14}{label:<10}{r['AP']:>7.3f}{r['AP50']:>7.3f}{r['AP25']:>7.3f}")
     print(f"\n{'scene':<14}{'inst':>5}{'obj':>5}{'top1':>7}{'top3':>7}{'top1 obj':>9}"
-          f"{'top3 obj':>9}{'top1 pts':>9}{'features s':>11}{'labels s':>9}")  # fmt: skip
+          f"{'top3 obj':>9}{'top1 pts':>9}{'query':>7}{'features s':>11}"
+          f"{'labels s':>9}")  # fmt: skip
     for name, _, a, sec, _ in rows:
         print(f"{name:<14}{int(a['instances']):>5}{int(a['objects']):>5}{a['top1']:>7.3f}"
               f"{a['top3']:>7.3f}{a['top1_objects']:>9.3f}{a['top3_objects']:>9.3f}"
-              f"{a['top1_points']:>9.3f}{sec.get('features', 0):>11.2f}"
+              f"{a['top1_points']:>9.3f}"
+              f"{int(a['query_right']):>4}/{int(a['query_classes']):<2}"
+              f"{sec.get('features', 0):>11.2f}"
               f"{sec.get('labels', 0):>9.2f}")  # fmt: skip
     return 0
 

@@ -309,3 +309,34 @@ def test_batch_fingerprint_follows_semantics_options(room: Path, tmp_path: Path)
     assert with_vocab != fp
     vocab.write_text("table\n")  # same path, other contents
     assert fingerprint(room, {**base, "vocab": vocab}) != with_vocab
+
+
+class AxisEmbedder:
+    """Texts i -> unit axis i (3-d); for labels with a known answer."""
+
+    name = "fake:axes"
+    dim = 3
+    temperature = 0.1
+
+    def embed_images(self, images):
+        raise AssertionError("not used")
+
+    def embed_texts(self, texts):
+        return np.eye(3, dtype=np.float32)[: len(texts)]
+
+
+def test_labels_known_answer() -> None:
+    from re0.semantics.labels import Vocabulary, label_instances
+
+    vocab = Vocabulary(ids=np.array([7, 8, 9]), names=("a", "b", "c"), source="test")
+    feats = np.array([[1, 0, 0], [0, 0.6, 0.8], [0, 0, 0]], dtype=np.float32)
+    # Instance 0: two crops agree with "a", one says "b"; instance 1 has one crop.
+    crops = np.zeros((3, 3, 3), np.float32)
+    crops[0, 0], crops[0, 1], crops[0, 2] = [1, 0, 0], [1, 0, 0], [0, 1, 0]
+    crops[1, 0] = [0, 0.6, 0.8]
+    lab = label_instances(feats, AxisEmbedder(), vocab, crops)
+    assert lab.labels.tolist() == [7, 9, 0]  # no view: label 0
+    p0 = np.exp(10) / (np.exp(10) + 2)  # softmax of cosines / 0.1
+    assert lab.scores[0] == pytest.approx(p0 * 2 / 3)
+    assert lab.scores[2] == 0 and lab.top_ids[2].tolist() == [-1, -1, -1]
+    assert lab.top_ids[1].tolist() == [9, 8, 7] and lab.agreement[1] == 1.0

@@ -157,6 +157,21 @@ class Labels:
         ]
 
 
+#: Vocabulary embeddings per (embedder name, names), for this process: a batch worker
+#: labels many scenes with one vocabulary (embedders are deterministic, so reuse is exact).
+_VOCAB_MEMO: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
+
+
+def vocab_embeddings(embedder: Embedder, vocab: Vocabulary) -> np.ndarray:
+    """(C, D) float32 text embeddings of ``vocab.names``, computed once per process."""
+    key = (str(embedder.name), vocab.names)
+    if key not in _VOCAB_MEMO:
+        if len(_VOCAB_MEMO) >= 8:
+            _VOCAB_MEMO.clear()
+        _VOCAB_MEMO[key] = embedder.embed_texts(list(vocab.names))
+    return _VOCAB_MEMO[key]
+
+
 def _softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
     z = x - x.max(axis=axis, keepdims=True)
     e = np.exp(z)
@@ -190,7 +205,7 @@ def label_instances(
     """
     feats = np.asarray(features, dtype=np.float32)
     k = feats.shape[0]
-    text = embedder.embed_texts(list(vocab.names))  # (C, D)
+    text = vocab_embeddings(embedder, vocab)  # (C, D)
     t = float(temperature if temperature is not None else getattr(embedder, "temperature", 0.01))
     # float64: float32 BLAS results depend on the thread count (see embed_images).
     text64 = text.astype(np.float64)
