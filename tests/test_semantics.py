@@ -340,3 +340,19 @@ def test_labels_known_answer() -> None:
     assert lab.scores[0] == pytest.approx(p0 * 2 / 3)
     assert lab.scores[2] == 0 and lab.top_ids[2].tolist() == [-1, -1, -1]
     assert lab.top_ids[1].tolist() == [9, 8, 7] and lab.agreement[1] == 1.0
+
+
+def test_semantics_of_no_instances() -> None:
+    from re0.lift.merge import FrameObservation
+    from re0.pipeline import SegmentResult
+    from re0.semantics.labels import scannet200_vocab
+    from re0.semantics.stage import run_semantics, semantic_arrays
+
+    obs = FrameObservation(0, np.arange(3), np.ones(3, np.int32), np.zeros((3, 2), np.int16))
+    result = SegmentResult(np.zeros(10, np.int32), np.zeros(0), [obs], [0], {}, {})
+    emb = AxisEmbedder()
+    emb.embed_images = lambda images: np.zeros((len(images), 3), np.float32)  # type: ignore[method-assign]
+    sem = run_semantics(None, result, emb, scannet200_vocab())  # type: ignore[arg-type]
+    arrays = semantic_arrays(sem, result.scores)
+    assert arrays["features"].shape == (0, 3) and arrays["view_boxes"].shape == (0, 3, 3, 4)
+    assert sem.confidence.shape == (0,)

@@ -345,7 +345,12 @@ def fuse_features(
     n_lam = len(cfg.lambdas)
     k_inst = int(result.n_instances)
     point_instance = np.asarray(result.point_instance, dtype=np.int64)
-    views = select_views(point_instance, result.observations, cfg)
+    if k_inst == 0:
+        # No instances, no views (``frame_table`` needs at least one instance).
+        empty_i, empty_f = np.zeros(0, np.int64), np.zeros(0)
+        views = _Views(empty_i, empty_i, empty_i, empty_f, empty_f, empty_f)
+    else:
+        views = select_views(point_instance, result.observations, cfg)
     pix = pixel_boxes(point_instance, result.observations, views)
     seconds = {"select": time.perf_counter() - t_start, "read": 0.0, "embed": 0.0}
 
@@ -377,6 +382,7 @@ def fuse_features(
     order = np.argsort(views.pos, kind="stable")
     order = order[ok_rows[order]]
     bounds = np.flatnonzero(np.r_[True, views.pos[order][1:] != views.pos[order][:-1]])
+    bounds = bounds[: order.size]  # no usable view at all: no group (r_ adds a start)
     for g, start in enumerate(bounds.tolist()):
         stop = int(bounds[g + 1]) if g + 1 < bounds.size else order.size
         rows = order[start:stop]
