@@ -345,7 +345,12 @@ def fuse_features(
     n_lam = len(cfg.lambdas)
     k_inst = int(result.n_instances)
     point_instance = np.asarray(result.point_instance, dtype=np.int64)
-    views = select_views(point_instance, result.observations, cfg)
+    if k_inst == 0:
+        # No instances, no views (``frame_table`` needs at least one instance).
+        empty_i, empty_f = np.zeros(0, np.int64), np.zeros(0)
+        views = _Views(empty_i, empty_i, empty_i, empty_f, empty_f, empty_f)
+    else:
+        views = select_views(point_instance, result.observations, cfg)
     pix = pixel_boxes(point_instance, result.observations, views)
     seconds = {"select": time.perf_counter() - t_start, "read": 0.0, "embed": 0.0}
 
@@ -377,6 +382,7 @@ def fuse_features(
     order = np.argsort(views.pos, kind="stable")
     order = order[ok_rows[order]]
     bounds = np.flatnonzero(np.r_[True, views.pos[order][1:] != views.pos[order][:-1]])
+    bounds = bounds[: order.size]  # no usable view at all: no group (r_ adds a start)
     for g, start in enumerate(bounds.tolist()):
         stop = int(bounds[g + 1]) if g + 1 < bounds.size else order.size
         rows = order[start:stop]
@@ -448,11 +454,34 @@ def instance_crops(
     list of (h, w, 3) uint8
         View-major, one per lambda.
     """
+    return view_crops(scene, fusion.frames[k], fusion.boxes[k], use_full_res and fusion.full_res)
+
+
+def view_crops(
+    scene: Scene, frames: np.ndarray, boxes: np.ndarray, full_res: bool = True
+) -> list[np.ndarray]:
+    """Crops cut again from stored views (``instances.npz`` ``view_frames``/``view_boxes``).
+
+    Parameters
+    ----------
+    scene : Scene
+    frames : (k_scale,) int
+        Scene frame ids, -1 unused.
+    boxes : (k_scale, L, 4) int
+        ``(x0, y0, x1, y1)`` slice bounds.
+    full_res : bool
+        Boxes are in full-resolution colour pixels (else processing pixels).
+
+    Returns
+    -------
+    list of (h, w, 3) uint8
+        View-major, one per lambda.
+    """
     out: list[np.ndarray] = []
-    for r, fid in enumerate(fusion.frames[k].tolist()):
+    for r, fid in enumerate(np.asarray(frames).tolist()):
         if fid < 0:
             continue
-        image, _ = read_color(scene.load_frame(int(fid)), use_full_res and fusion.full_res)
-        for x0, y0, x1, y1 in fusion.boxes[k, r].tolist():
+        image, _ = read_color(scene.load_frame(int(fid)), full_res)
+        for x0, y0, x1, y1 in np.asarray(boxes[r]).tolist():
             out.append(np.ascontiguousarray(image[y0:y1, x0:x1]))
     return out

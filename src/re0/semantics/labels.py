@@ -13,7 +13,7 @@ Confidence of instance k for its label c (what the ScanNet AP ranks by):
   a floor of ``1 / n_crops`` so a single crop still counts. A label that only the
   averaged feature supports, but that most views disagree with, is ranked lower. Without
   crop features the factor is 1.
-- An instance without any view (feature all zero) scores 0.
+- An instance without any view (feature all zero) scores 0 and gets label 0.
 """
 
 from __future__ import annotations
@@ -157,6 +157,21 @@ class Labels:
         ]
 
 
+#: Vocabulary embeddings per (embedder name, names), for this process: a batch worker
+#: labels many scenes with one vocabulary (embedders are deterministic, so reuse is exact).
+_VOCAB_MEMO: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
+
+
+def vocab_embeddings(embedder: Embedder, vocab: Vocabulary) -> np.ndarray:
+    """(C, D) float32 text embeddings of ``vocab.names``, computed once per process."""
+    key = (str(embedder.name), vocab.names)
+    if key not in _VOCAB_MEMO:
+        if len(_VOCAB_MEMO) >= 8:
+            _VOCAB_MEMO.clear()
+        _VOCAB_MEMO[key] = embedder.embed_texts(list(vocab.names))
+    return _VOCAB_MEMO[key]
+
+
 def _softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
     z = x - x.max(axis=axis, keepdims=True)
     e = np.exp(z)
@@ -190,10 +205,12 @@ def label_instances(
     """
     feats = np.asarray(features, dtype=np.float32)
     k = feats.shape[0]
-    text = embedder.embed_texts(list(vocab.names))  # (C, D)
+    text = vocab_embeddings(embedder, vocab)  # (C, D)
     t = float(temperature if temperature is not None else getattr(embedder, "temperature", 0.01))
-    sim = feats @ text.T  # (K, C) cosines
-    prob = _softmax(sim.astype(np.float64) / t, axis=1) if k else np.zeros((0, len(vocab)))
+    # float64: float32 BLAS results depend on the thread count (see embed_images).
+    text64 = text.astype(np.float64)
+    sim = feats.astype(np.float64) @ text64.T  # (K, C) cosines
+    prob = _softmax(sim / t, axis=1) if k else np.zeros((0, len(vocab)))
     best = np.argmax(sim, axis=1) if k else np.zeros(0, dtype=np.int64)
     n_top = min(3, len(vocab))
     top = np.argsort(-prob, axis=1, kind="stable")[:, :n_top]
@@ -205,7 +222,7 @@ def label_instances(
     if crop_features is not None and k:
         crops = np.asarray(crop_features, dtype=np.float32)
         present = np.linalg.norm(crops, axis=2) > 0  # (K, S)
-        crop_best = np.argmax(crops @ text.T, axis=2)  # (K, S)
+        crop_best = np.argmax(crops.astype(np.float64) @ text64.T, axis=2)  # (K, S)
         agree = (crop_best == best[:, None]) & present
         n = present.sum(axis=1)
         agreement = np.where(
@@ -213,8 +230,11 @@ def label_instances(
         ).astype(np.float64)
     has_view = np.linalg.norm(feats, axis=1) > 0
     scores = np.where(has_view, prob[np.arange(k), best] * agreement, 0.0)
+    # No view, no evidence: label 0 (unknown) rather than the argmax of a zero vector.
+    top_ids[~has_view] = -1
+    top_scores[~has_view] = 0.0
     return Labels(
-        labels=vocab.ids[best].astype(np.int64),
+        labels=np.where(has_view, vocab.ids[best], 0).astype(np.int64),
         scores=scores,
         top_ids=top_ids,
         top_scores=top_scores,
