@@ -82,7 +82,7 @@ def run(
         "AP25": ev["AP25"],
         "instances": res.n_instances,
         "unassigned": float(np.mean(res.point_instance == 0)),
-        "seconds_3d": res.seconds["project"] + res.seconds["align"] + res.seconds["merge"],
+        "seconds_3d": sum(res.seconds[k] for k in ("project", "align", "superpoints", "merge")),
         "seconds": secs,
     }
 

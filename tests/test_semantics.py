@@ -210,7 +210,9 @@ def test_labels_and_confidences_reach_the_submission(segmented: Path, room: Path
     assert _unit_rows(z["features"])
     assert z["labels"].dtype == np.int32 and z["view_frames"].shape == (k, 3)
     assert z["view_boxes"].shape == (k, 3, 3, 4)
-    np.testing.assert_allclose(z["scores"], z["instance_scores"] * z["label_scores"], rtol=1e-5)
+    # Default --confidence instance: the 3D score ranks; the label score is kept beside it.
+    np.testing.assert_allclose(z["scores"], z["instance_scores"], rtol=1e-6)
+    assert (z["label_scores"] > 0).any() and (z["label_scores"] <= 1).all()
     assert len(np.unique(z["scores"])) > k // 2  # real confidences, not a constant
     lines = (segmented / "room1.txt").read_text().splitlines()
     ids = [int(line.split()[1]) for line in lines]

@@ -171,6 +171,8 @@ def add_semantics_options(p: argparse.ArgumentParser) -> None:
                    help=doc(SegmentConfig, "vocab", "ScanNet200"))  # fmt: skip
     g.add_argument("--k-scale", type=int, default=FusionConfig.k_scale,
                    help=doc(FusionConfig, "k_scale"))  # fmt: skip
+    g.add_argument("--confidence", choices=["instance", "product"], default="instance",
+                   help=doc(SegmentConfig, "confidence"))  # fmt: skip
 
 
 def segment_config(args: argparse.Namespace) -> Any:
@@ -188,6 +190,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.embedder = getattr(args, "embedder", None) or cfg.embedder
     vocab = getattr(args, "vocab", None)
     cfg.vocab = None if vocab is None else str(vocab)
+    cfg.confidence = getattr(args, "confidence", cfg.confidence)
     # A view is "valid" for the fusion by the same k_proj as for the merge (Eq. 6).
     cfg.fusion.k_proj = args.k_proj
     cfg.fusion.k_scale = getattr(args, "k_scale", cfg.fusion.k_scale)
@@ -247,7 +250,7 @@ def semantics_outputs(
         return None, result.scores, {}, {}, {}
     from re0.semantics.stage import run_semantics, semantic_arrays, semantic_summary
 
-    sem = run_semantics(scene, result, embedder, vocab, cfg.fusion)
+    sem = run_semantics(scene, result, embedder, vocab, cfg.fusion, cfg.confidence)
     arrays = semantic_arrays(sem, result.scores)
     info = semantic_summary(sem, cfg.embedder, result.point_instance, result.scores)
     return sem.labels.labels, sem.confidence, arrays, info, sem.seconds

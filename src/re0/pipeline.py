@@ -60,10 +60,19 @@ class SegmentConfig:
     """Class names for labels, one per line or ``id<TAB>name``; plain names get ids
     1..C in file order (None: ScanNet200's 200 classes with their ids)."""
 
+    confidence: str = "instance"
+    """Submission confidence (the score every ScanNet AP ranks by): ``instance`` (the 3D
+    instance score) or ``product`` (instance score x label score). Measured with the
+    packaged embedder, the product leaves class-aware mAP unchanged and costs 0.01-0.03
+    class-agnostic AP and mAP_GT, so ``instance`` is the default; ``product`` is for an
+    embedder whose label scores are worth ranking by (CLIP)."""
+
     def apply_method(self) -> SegmentConfig:
         """Set the stage settings that differ between methods."""
         if self.method not in METHODS:
             raise SceneError(f"--method {self.method!r}: choose from {', '.join(METHODS)}")
+        if self.confidence not in ("instance", "product"):
+            raise SceneError(f"--confidence {self.confidence!r}: choose instance or product")
         if self.method == "paper":
             self.merge.min_support_ratio = 0.0
             self.merge.min_support = 1

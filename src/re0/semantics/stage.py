@@ -5,7 +5,9 @@ fusion (:mod:`re0.semantics.fusion`), then open-vocabulary labels
 (:mod:`re0.semantics.labels`). What it adds to the outputs is built here as plain
 arrays and JSON, so :mod:`re0.outputs` stays a writer.
 
-Confidence written to the ScanNet submission (and ``instances.npz["scores"]``):
+Confidence written to the ScanNet submission (and ``instances.npz["scores"]``): the 3D
+instance score by default (``SegmentConfig.confidence = "instance"``), or with
+``"product"``
 
 ``confidence_k = instance_score_k * label_score_k``
 
@@ -14,7 +16,10 @@ says how sure the segmentation is of the mask; the label score how sure the embe
 of the class (softmax over the vocabulary times multi-view agreement). A large, clean
 instance with a doubtful label and a small fragment with a sure one should both rank
 below a clean instance with a sure label: the product does that, and each factor stays
-in ``instances.npz`` (``instance_scores``, ``label_scores``) for other uses.
+in ``instances.npz`` (``instance_scores``, ``label_scores``) for other uses. Measured
+with the packaged embedder, though, the product left class-aware mAP unchanged and cost
+0.01-0.03 class-agnostic AP and mAP_GT (its label scores are not yet worth ranking by),
+hence the default.
 """
 
 from __future__ import annotations
@@ -43,7 +48,8 @@ class Semantics:
     fusion : Fusion
     labels : Labels
     confidence : (K,) float64
-        ``instance score * label score``, the submission confidence.
+        The submission confidence: the instance score, or ``instance score * label
+        score`` (``confidence_mode = "product"``).
     seconds : dict
         ``features`` (the fusion, Eq. 6-7) and ``labels``.
     """
@@ -60,13 +66,19 @@ def run_semantics(
     embedder: Embedder,
     vocab: Vocabulary,
     config: FusionConfig | None = None,
+    confidence_mode: str = "instance",
 ) -> Semantics:
-    """Fuse one feature per instance, label it, combine the confidences."""
+    """Fuse one feature per instance, label it, combine the confidences.
+
+    ``confidence_mode``: ``instance`` (the 3D score) or ``product`` (times the label score).
+    """
     fusion = fuse_features(scene, result, embedder, config)
     t0 = time.perf_counter()
     labels = label_instances(fusion.features, embedder, vocab, fusion.crop_features)
     t_labels = time.perf_counter() - t0
-    confidence = np.asarray(result.scores, dtype=np.float64) * labels.scores
+    confidence = np.asarray(result.scores, dtype=np.float64)
+    if confidence_mode == "product":
+        confidence = confidence * labels.scores
     return Semantics(
         fusion=fusion,
         labels=labels,
