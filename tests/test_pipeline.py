@@ -138,6 +138,9 @@ def test_cli_skippable_frames_warn_and_count(tmp_path: Path, capsys: pytest.Capt
     np.savetxt(root / "pose" / "2.txt", np.full((4, 4), -np.inf))
     (root / "depth" / "3.png").unlink()
     np.savetxt(root / "pose" / "4.txt", np.diag([2.0, 2.0, 2.0, 1.0]))  # scaled: not rigid
+    # Extra depth and pose without a colour frame are not frames at all.
+    (root / "depth" / "9.png").write_bytes((root / "depth" / "0.png").read_bytes())
+    np.savetxt(root / "pose" / "9.txt", np.eye(4))
     out = tmp_path / "out"
     rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle",
                "--frame-step", "1", "--size", "24x32", "--quiet"])  # fmt: skip
