@@ -518,7 +518,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"\nscene: {scene_dir}   ground truth: {scene_dir / 'gt'}")
     look = rows[-1][6]
     print(f"look at the result: {look}/{scene_dir.name}_topdown.png (top-down view),")
-    print(f"                    {look}/{scene_dir.name}_instances.ply (any PLY viewer)")
+    print(f"                    {look}/{scene_dir.name}_instances.ply (any PLY viewer),")
+    print(f"                    re0 view {look}   (in the browser)")
+    print(f'search it:          re0 query {look} "table"')
     return 0
 
 
