@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from re0.lift.superpoints import SuperpointConfig, estimate_normals, smooth_labels, superpoints
@@ -81,3 +83,21 @@ def test_smoothing_without_labels_and_empty_clouds() -> None:
     assert (smooth_labels(np.zeros(5, np.int32), np.zeros(5, np.int64), cfg) == 0).all()
     seg = superpoints(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), cfg)
     assert seg.shape == (0,)
+
+
+def test_cache_returns_the_same_segments_and_rebuilds_bad_entries(tmp_path: Path) -> None:
+    from re0.lift.superpoints import cached_superpoints, superpoint_key
+
+    pts, cols, _ = floor_and_wall(20)
+    cfg = SuperpointConfig()
+    fresh = superpoints(pts, cols, cfg)
+    first = cached_superpoints(pts, cols, cfg, tmp_path)
+    entry = tmp_path / f"{superpoint_key(pts, cols, cfg)}.npy"
+    assert entry.is_file() and (first == fresh).all()
+    assert (cached_superpoints(pts, cols, cfg, tmp_path) == fresh).all()
+    entry.write_bytes(entry.read_bytes()[:40])  # truncated: rebuilt, not trusted
+    assert (cached_superpoints(pts, cols, cfg, tmp_path) == fresh).all()
+    assert np.load(entry).shape == fresh.shape
+    # Smoothing settings do not change the graph, so they share the entry.
+    assert superpoint_key(pts, cols, SuperpointConfig(min_majority=0.9)) == entry.stem
+    assert superpoint_key(pts, cols, SuperpointConfig(max_color_diff=0.2)) != entry.stem

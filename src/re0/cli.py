@@ -185,7 +185,9 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
-    cfg.superpoints = SuperpointConfig(enabled=not args.no_superpoints)
+    cfg.superpoints = SuperpointConfig(
+        enabled=not args.no_superpoints, cache=not getattr(args, "no_cache", False)
+    )
     # getattr: namespaces built by older batch fingerprints or by hand lack these.
     cfg.embedder = getattr(args, "embedder", None) or cfg.embedder
     vocab = getattr(args, "vocab", None)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -24,7 +25,7 @@ from re0.lift.merge import (
     merge_instances,
 )
 from re0.lift.projection import ProjectionConfig, project
-from re0.lift.superpoints import SuperpointConfig, smooth_labels, superpoints
+from re0.lift.superpoints import SuperpointConfig, cached_superpoints, smooth_labels
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.scene.readers import SourceConfig
@@ -168,41 +169,24 @@ def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame
         yield from zip(batch, _predict(provider, batch), strict=True)
 
 
-def segment(
+def _frame_loop(
     scene: Scene,
     provider: MaskProvider,
-    config: SegmentConfig | None = None,
-    progress: bool | None = None,
-) -> SegmentResult:
-    """Run the 3D stages of the paper (section 3.2-3.3) on one scene.
+    cfg: SegmentConfig,
+    votes: VoteTable,
+    observations: list[FrameObservation],
+    seconds: dict[str, float],
+    bar: Any,
+) -> int:
+    """Stream the frames: masks, projection, alignment and votes; returns the next id.
 
-    Parameters
-    ----------
-    scene : Scene
-    provider : MaskProvider
-        2D masks per frame. Providers with ``predict_batch`` get frames in chunks of
-        ``provider.frames_per_encoder`` (several frames share one encoder run).
-    config : SegmentConfig
-    progress : bool or None
-        Show a progress bar (None: only on a terminal).
+    Appends one sparse observation per frame to ``observations`` and adds stage times
+    to ``seconds``.
     """
-    cfg = config or SegmentConfig()
-    seconds = {
-        k: 0.0 for k in ("read", "masks", "project", "align", "superpoints", "merge", "filter")
-    }
-    points = np.ascontiguousarray(scene.points, dtype=np.float32)
-    votes = VoteTable(scene.n_points)
     next_id = 1
-    observations: list[FrameObservation] = []
-    batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
-    bar = tqdm(
-        total=len(scene.frame_ids),
-        desc=f"{scene.name}: frames",
-        unit="frame",
-        disable=(not progress) if progress is not None else None,
-        leave=False,
-    )
     pos = 0
+    points = np.ascontiguousarray(scene.points, dtype=np.float32)
+    batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
         t0 = time.perf_counter()
         label_images = _predict(provider, batch)
@@ -228,6 +212,59 @@ def segment(
             observations.append(FrameObservation(pos, proj.index, mask, proj.pixel))
             pos += 1
             bar.update(1)
+    return next_id
+
+
+def segment(
+    scene: Scene,
+    provider: MaskProvider,
+    config: SegmentConfig | None = None,
+    progress: bool | None = None,
+) -> SegmentResult:
+    """Run the 3D stages of the paper (section 3.2-3.3) on one scene.
+
+    Parameters
+    ----------
+    scene : Scene
+    provider : MaskProvider
+        2D masks per frame. Providers with ``predict_batch`` get frames in chunks of
+        ``provider.frames_per_encoder`` (several frames share one encoder run).
+    config : SegmentConfig
+    progress : bool or None
+        Show a progress bar (None: only on a terminal).
+    """
+    cfg = config or SegmentConfig()
+    seconds = {
+        k: 0.0 for k in ("read", "masks", "project", "align", "superpoints", "merge", "filter")
+    }
+    points = np.ascontiguousarray(scene.points, dtype=np.float32)
+    votes = VoteTable(scene.n_points)
+    observations: list[FrameObservation] = []
+    bar = tqdm(
+        total=len(scene.frame_ids),
+        desc=f"{scene.name}: frames",
+        unit="frame",
+        disable=(not progress) if progress is not None else None,
+        leave=False,
+    )
+    # Superpoints depend on the cloud alone: build them on a second thread while the
+    # frames stream (the heavy parts, kNN, eigh, matrix products, release the GIL), so on
+    # two cores their cost mostly hides behind decoding. seconds["superpoints"] is the
+    # wait after the frame loop plus the smoothing.
+    pool = ThreadPoolExecutor(max_workers=1) if cfg.superpoints.enabled else None
+    pending = (
+        pool.submit(cached_superpoints, points, scene.colors, cfg.superpoints) if pool else None
+    )
+    try:
+        next_id = _frame_loop(scene, provider, cfg, votes, observations, seconds, bar)
+        segments = None
+        if pending is not None:
+            t0 = time.perf_counter()
+            segments = pending.result()
+            seconds["superpoints"] += time.perf_counter() - t0
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
     bar.close()
 
     t0 = time.perf_counter()
@@ -237,14 +274,11 @@ def segment(
 
     t0 = time.perf_counter()
     before = votes.labels
-    segments = None
-    if cfg.superpoints.enabled:
+    if segments is not None and cfg.superpoints.before_merge:
         # Bleeding mask borders and holes are small next to the surface patch a point
         # lies on: let each patch's clear majority decide before instances are compared.
-        segments = superpoints(points, scene.colors, cfg.superpoints)
-        if cfg.superpoints.before_merge:
-            before = smooth_labels(before, segments, cfg.superpoints)
-    seconds["superpoints"] = time.perf_counter() - t0
+        before = smooth_labels(before, segments, cfg.superpoints)
+    seconds["superpoints"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     n_before = int(np.unique(before[before > 0]).size)

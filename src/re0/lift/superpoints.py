@@ -16,7 +16,11 @@ legs, a box meeting the floor) cut the graph; a picture on a wall is cut by colo
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -62,6 +66,15 @@ class SuperpointConfig:
     min_labelled: float = 0.3
     """Unlabelled points of a superpoint take its label only when at least this fraction
     of the superpoint is labelled."""
+
+    cache: bool = True
+    """Keep each cloud's superpoints on disk (``$RE0_CACHE_DIR/superpoints``, keyed by the
+    cloud's bytes and the graph settings), so a rerun of a scene does not rebuild them;
+    ``--no-cache`` rebuilds."""
+
+
+# Bump when the graph construction changes, so old cache entries are not reused.
+_GRAPH_VERSION = 1
 
 
 def estimate_normals(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -178,3 +191,53 @@ def _pair_counts(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     uk, cnt = np.unique(key, return_counts=True)
     base = int(b.max()) + 1
     return uk // base, uk % base, cnt
+
+
+def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig) -> str:
+    """Content hash of a cloud and the settings that shape its graph (not the smoothing)."""
+    h = hashlib.sha256()
+    for arr in (np.asarray(points, np.float32), np.asarray(colors, np.uint8)):
+        h.update(str(arr.shape).encode())
+        h.update(np.ascontiguousarray(arr).tobytes())
+    c = config
+    graph = (c.k, c.max_distance, c.max_normal_angle, c.max_curvature, c.max_color_diff)
+    h.update(repr((_GRAPH_VERSION, graph)).encode())
+    return h.hexdigest()
+
+
+def cached_superpoints(
+    points: np.ndarray,
+    colors: np.ndarray,
+    config: SuperpointConfig,
+    cache_dir: Path | str | None = None,
+) -> np.ndarray:
+    """:func:`superpoints`, read from / written to the on-disk cache when ``config.cache``.
+
+    Entries are ``.npy`` files written atomically; one that does not load, or whose length
+    is not the cloud's, is rebuilt and overwritten (never trusted).
+    """
+    if not config.cache:
+        return superpoints(points, colors, config)
+    from re0.masks.cache import default_cache_dir
+
+    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir() / "superpoints"
+    path = folder / f"{superpoint_key(points, colors, config)}.npy"
+    try:
+        seg = np.load(path, allow_pickle=False)
+        if seg.shape == (points.shape[0],) and seg.dtype == np.int64:
+            return seg
+    except (OSError, ValueError, EOFError):
+        pass
+    seg = superpoints(points, colors, config)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=folder)
+    except OSError:
+        return seg  # a cache that cannot be written (read-only home) costs speed only
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, seg)
+        os.replace(tmp, path)  # readers never see a partial entry
+    except OSError:
+        Path(tmp).unlink(missing_ok=True)  # full disk: no entry, same result
+    return seg
