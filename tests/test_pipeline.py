@@ -206,3 +206,15 @@ def test_point_cloud_with_nans_or_no_points(tmp_path: Path) -> None:
     write_ply(ply, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
     with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
         read_scannet(root)
+
+
+def test_no_instance_left_writes_empty_outputs(tmp_path: Path) -> None:
+    root = plane_scene(tmp_path / "p", frames=3)
+    out = tmp_path / "out"
+    rc = main(["segment", str(root), "--out", str(out), "--masks", "oracle", "--frame-step",
+               "1", "--size", "24x32", "--min-points", "100000", "--embedder", "none",
+               "--quiet"])  # fmt: skip
+    assert rc == 0
+    z = np.load(out / "instances.npz")
+    assert (z["point_instance"] == 0).all() and z["scores"].shape == (0,)
+    assert (out / "p.txt").read_text() == ""

@@ -128,6 +128,8 @@ def _group_max(
     key: np.ndarray, value: np.ndarray, count: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per unique ``key``: (key, value of the largest count, that count); ties: smaller value."""
+    if key.size == 0:  # no instance in any frame (everything filtered away)
+        return key, value, count
     order = np.lexsort((-value, count, key))
     k = key[order]
     last = np.r_[k[1:] != k[:-1], True]
