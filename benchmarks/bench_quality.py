@@ -47,6 +47,7 @@ VARIANTS = {
     "re0": ("re0", {}),
     "re0-nosp": ("re0", {"superpoints.enabled": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
+    "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
 }
 
 

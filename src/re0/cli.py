@@ -25,6 +25,7 @@ from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
 from re0.lift.projection import ProjectionConfig
 from re0.lift.superpoints import SuperpointConfig
+from re0.masks.hygiene import HygieneConfig
 from re0.scene.fuse import FuseConfig
 from re0.scene.readers import FORMATS, SourceConfig, parse_intrinsics
 from re0.scene.scannet import ReadConfig, parse_size
@@ -132,6 +133,12 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--no-merge", action="store_true", help="switch the merge module off")
     g.add_argument(
+        "--no-mask-split",
+        action="store_true",
+        help="do not split masks at depth seams (re0; --method paper implies it): "
+        + doc(HygieneConfig, "split_depth_edges"),
+    )
+    g.add_argument(
         "--no-superpoints",
         action="store_true",
         help="no superpoint smoothing (re0; --method paper implies it): "
@@ -185,6 +192,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
+    cfg.hygiene = HygieneConfig(split_depth_edges=not getattr(args, "no_mask_split", False))
     cfg.superpoints = SuperpointConfig(
         enabled=not args.no_superpoints, cache=not getattr(args, "no_cache", False)
     )

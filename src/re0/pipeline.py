@@ -28,6 +28,7 @@ from re0.lift.projection import ProjectionConfig, project
 from re0.lift.superpoints import SuperpointConfig, cached_superpoints, smooth_labels
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
+from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
 from re0.scene.readers import SourceConfig
 from re0.scene.scannet import ReadConfig
 from re0.scene.types import Frame, Scene, SceneError
@@ -50,6 +51,7 @@ class SegmentConfig:
     merge: MergeConfig = field(default_factory=MergeConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     superpoints: SuperpointConfig = field(default_factory=SuperpointConfig)
+    hygiene: HygieneConfig = field(default_factory=HygieneConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     embedder: str = "packaged"
@@ -83,6 +85,7 @@ class SegmentConfig:
             self.align.passes = 1
             self.filter.fill_radius = 0.0
             self.superpoints.enabled = False
+            self.hygiene.split_depth_edges = False
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -199,6 +202,7 @@ def _frame_loop(
                     f"expected {want[1]}x{want[0]}"
                 )
             t0 = time.perf_counter()
+            labels = split_at_depth_seams(labels, frame.depth, cfg.hygiene)
             proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
             mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
             t1 = time.perf_counter()
