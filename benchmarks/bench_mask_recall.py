@@ -5,7 +5,9 @@
 
 For every frame at the frame step, each ground-truth instance that covers at least 1 %
 of the frame counts as recovered when one predicted mask overlaps it with IoU >= 0.5.
-Prints, per scene, the share recovered, the median best IoU, and masks per frame.
+Prints, per scene, the share recovered, the median best IoU, and masks per frame, for
+the provider's masks and for the masks the 3D stage lifts (after the depth-seam split of
+``re0.masks.hygiene``).
 Scenes: synthetic rooms (``synthS``) and ../shared/data scenes with ``gt_masks/``.
 Masks come from the on-disk mask cache when present.
 """
@@ -41,6 +43,7 @@ def main() -> int:
     args = ap.parse_args()
 
     from re0.masks.cache import CachedProvider
+    from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
     from re0.masks.providers import OracleProvider, make_provider
     from re0.pipeline import predict_frames
     from re0.scene.scannet import ReadConfig, read_scannet
@@ -48,6 +51,7 @@ def main() -> int:
     print(f"masks {args.masks}, frame step {args.frame_step}, GT instances >= 1% of a frame")
     head = (
         f"{'scene':<14}{'frames':>7}{'GT inst':>8}{'IoU>=.5':>9}{'median IoU':>11}{'masks/fr':>9}"
+        f"{'split >=.5':>11}{'split med':>10}"
     )
     print(head)
     print("-" * len(head))
@@ -59,14 +63,19 @@ def main() -> int:
         sc = read_scannet(d, ReadConfig(frame_step=args.frame_step))
         oracle = OracleProvider(sc)
         prov = CachedProvider(make_provider(args.masks, sc))
-        ious, n_masks = [], []
+        ious, split_ious, n_masks = [], [], []
         for frame, labels in predict_frames(sc, prov):
-            ious.append(best_ious(oracle(frame), labels, 0.01))
+            gt = oracle(frame)
+            ious.append(best_ious(gt, labels, 0.01))
+            split = split_at_depth_seams(labels, frame.depth, HygieneConfig())
+            split_ious.append(best_ious(gt, split, 0.01))
             n_masks.append(len(np.unique(labels[labels > 0])))
         allv = np.concatenate(ious)
+        sv = np.concatenate(split_ious)
         print(
             f"{name:<14}{len(n_masks):>7d}{allv.size:>8d}{np.mean(allv >= 0.5):>9.3f}"
             f"{np.median(allv):>11.3f}{np.mean(n_masks):>9.1f}"
+            f"{np.mean(sv >= 0.5):>11.3f}{np.median(sv):>10.3f}"
         )
     return 0
 
