@@ -8,7 +8,8 @@ Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once un
 system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
 views and approximate ground truth). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
-superpoint smoothing), ``re0-nomerge``; ``--set stage.field=value`` overrides a config
+superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nosize`` (no
+size prior on the scores), ``re0-nomerge``; ``--set stage.field=value`` overrides a config
 field in every re0 variant (for sweeps); ``sam`` masks come
 from the on-disk mask cache after the first run, so a rerun costs seconds.
 """
@@ -48,6 +49,7 @@ VARIANTS = {
     "re0-nosp": ("re0", {"superpoints.enabled": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
+    "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
 }
 
 

@@ -39,8 +39,8 @@ def test_oracle_masks_recover_the_instances(room: Path, tmp_path: Path) -> None:
 def test_noisy_masks_re0_beats_the_paper_rule(room: Path, tmp_path: Path) -> None:
     re0 = _segment_eval(room, tmp_path / "a", "--masks", "oracle-noisy")
     paper = _segment_eval(room, tmp_path / "b", "--masks", "oracle-noisy", "--method", "paper")
-    # The foundation issue's bar. Measured (docs/quality.md): re0 AP50 0.907 with the
-    # default noise draw (0.906-0.960 over draws 0-3), the paper's rule 0.44.
+    # The foundation issue's bar. Measured (docs/quality.md): re0 AP50 0.917 with the
+    # default noise draw (0.892-0.962 over draws 0-3), the paper's rule 0.44.
     assert re0["AP50"] >= 0.90
     assert re0["AP50"] >= paper["AP50"] + 0.2
 
@@ -51,6 +51,6 @@ def test_sam_masks_end_to_end(room: Path, tmp_path: Path) -> None:
     if not all(m["sha_ok"] for m in list_models()):
         pytest.skip("SAM models not fetched (run `re0 models --fetch`)")
     # The mask issue's bar, with the real model (no mask cache, so it really runs).
-    # Measured (README): AP50 0.735; the paper's 3D rule on the same masks 0.26.
+    # Measured (README): AP50 0.750; the paper's 3D rule on the same masks 0.264.
     res = _segment_eval(room, tmp_path, "--masks", "sam", "--no-cache")
     assert res["AP50"] >= 0.70

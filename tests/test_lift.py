@@ -210,3 +210,13 @@ def test_mutual_best_merges_a_matching_per_iteration() -> None:
     a, b = np.array([0, 1, 2]), np.array([1, 2, 3])
     keep = _mutual_best(a, b, np.array([0.9, 0.8, 0.7]), np.array([3, 3, 3]))
     assert keep.tolist() == [True, False, False]
+
+
+def test_size_prior_ranks_fragments_below_whole_objects() -> None:
+    from re0.lift.filter import size_prior
+
+    scores = np.array([0.9, 0.6, 0.6])
+    n = np.array([150, 3000, 6000])
+    out = size_prior(scores, n, 2000.0)
+    assert out[0] < out[1] < out[2] and (out <= scores).all()
+    assert np.allclose(size_prior(scores, n, 0.0), scores)

@@ -16,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from re0.lift.align import AlignConfig, align
-from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel
+from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel, size_prior
 from re0.lift.merge import (
     FrameObservation,
     MergeConfig,
@@ -84,6 +84,7 @@ class SegmentConfig:
             self.align.k_cover = 0.0
             self.align.passes = 1
             self.filter.fill_radius = 0.0
+            self.filter.size_scale = 0.0
             self.superpoints.enabled = False
             self.hygiene.split_depth_edges = False
         return self
@@ -296,6 +297,7 @@ def segment(
         kept = smooth_labels(kept, segments, cfg.superpoints)
     tab = frame_table(kept, observations)
     raw_scores = instance_scores(tab, cfg.merge.k_proj)
+    raw_scores = size_prior(raw_scores, tab.n_points, cfg.filter.size_scale)
     score_by_label = np.zeros(int(kept.max(initial=0)) + 1)
     score_by_label[tab.instance_ids] = raw_scores
     point_instance, old_ids = relabel(kept, score_by_label)

@@ -19,6 +19,12 @@ class FilterConfig:
     take the label of the nearest labelled point within this many metres. 0 = off (the
     paper leaves them unassigned)."""
 
+    size_scale: float = 2000.0
+    """re0: the instance score is multiplied by ``1 - exp(-points / size_scale)``, so
+    fragments (a few hundred points) rank below whole objects in the AP's ordering
+    (about 0.63 at this many points, 0.14 at 300). Points, so it depends on the cloud's
+    density (ScanNet meshes: about 1 cm). 0 = off (the paper's score)."""
+
 
 def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
     """Set labels of instances with fewer than ``min_points`` points to 0. (N,) int32."""
@@ -85,3 +91,10 @@ def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np
     miss = np.flatnonzero(~has)
     out[miss[found]] = labels[src[idx[found]]]
     return out
+
+
+def size_prior(scores: np.ndarray, n_points: np.ndarray, scale: float) -> np.ndarray:
+    """``scores * (1 - exp(-n_points / scale))``; unchanged when ``scale <= 0``."""
+    if scale <= 0:
+        return np.asarray(scores, np.float64)
+    return np.asarray(scores, np.float64) * -np.expm1(-np.asarray(n_points, np.float64) / scale)
