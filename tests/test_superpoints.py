@@ -101,3 +101,55 @@ def test_cache_returns_the_same_segments_and_rebuilds_bad_entries(tmp_path: Path
     # Smoothing settings do not change the graph, so they share the entry.
     assert superpoint_key(pts, cols, SuperpointConfig(min_majority=0.9)) == entry.stem
     assert superpoint_key(pts, cols, SuperpointConfig(max_color_diff=0.2)) != entry.stem
+
+
+def test_scannet_segs_json_is_read_and_checked(tmp_path: Path) -> None:
+    import json
+
+    import pytest
+
+    from re0.lift.superpoints import read_segs_json
+
+    assert read_segs_json(tmp_path, "s", 4) is None  # none shipped
+    f = tmp_path / "s_vh_clean_2.0.010000.segs.json"
+    f.write_text(json.dumps({"sceneId": "s", "segIndices": [7, 7, 3, 9]}))
+    assert read_segs_json(tmp_path, "s", 4).tolist() == [1, 1, 0, 2]
+    with pytest.warns(UserWarning, match="4 segment ids for a cloud of 5 points"):
+        assert read_segs_json(tmp_path, "s", 5) is None  # another cloud (e.g. fused)
+    f.write_text("{not json")
+    with pytest.warns(UserWarning, match=r"segs\.json: unreadable"):
+        assert read_segs_json(tmp_path, "s", 4) is None
+
+
+def test_pipeline_smooths_on_the_shipped_segments(tmp_path: Path) -> None:
+    import json
+
+    from scenes import plane_scene
+
+    from re0.masks.providers import make_provider
+    from re0.pipeline import SegmentConfig, segment
+    from re0.scene.scannet import ReadConfig, read_scannet
+
+    root = plane_scene(tmp_path / "p", frames=3)
+    read = ReadConfig(frame_step=1, size=(24, 32))
+    sc = read_scannet(root, read)
+    x = sc.points[:, 0]
+    # One ScanNet segment holds the left half and a strip of the right: smoothing on it
+    # must hand the strip to the left instance.
+    seg = np.where(x < 0.25, 0, 1)
+    (root / "p_vh_clean_2.0.010000.segs.json").write_text(json.dumps({"segIndices": seg.tolist()}))
+
+    def run(use: bool) -> np.ndarray:
+        cfg = SegmentConfig(embedder="none")
+        cfg.read = read
+        cfg.hygiene.split_depth_edges = False
+        cfg.superpoints.use_segs_json = use
+        cfg.superpoints.cache = False
+        res = segment(sc, make_provider("oracle", sc), cfg, progress=False)
+        return res.point_instance
+
+    strip = (x >= 0.1) & (x < 0.25)
+    with_segs, without = run(True), run(False)
+    left = np.bincount(with_segs[x < -0.2]).argmax()
+    assert (with_segs[strip] == left).all()
+    assert (without[strip] != np.bincount(without[x < -0.2]).argmax()).all()

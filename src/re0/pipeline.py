@@ -25,7 +25,12 @@ from re0.lift.merge import (
     merge_instances,
 )
 from re0.lift.projection import ProjectionConfig, project
-from re0.lift.superpoints import SuperpointConfig, cached_superpoints, smooth_labels
+from re0.lift.superpoints import (
+    SuperpointConfig,
+    cached_superpoints,
+    read_segs_json,
+    smooth_labels,
+)
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
@@ -256,13 +261,17 @@ def segment(
     # frames stream (the heavy parts, kNN, eigh, matrix products, release the GIL), so on
     # two cores their cost mostly hides behind decoding. seconds["superpoints"] is the
     # wait after the frame loop plus the smoothing.
-    pool = ThreadPoolExecutor(max_workers=1) if cfg.superpoints.enabled else None
-    pending = (
-        pool.submit(cached_superpoints, points, scene.colors, cfg.superpoints) if pool else None
-    )
+    given = None
+    if cfg.superpoints.enabled and cfg.superpoints.use_segs_json:
+        given = read_segs_json(scene.root, scene.name, scene.n_points)
+    build = cfg.superpoints.enabled and given is None
+    pool = ThreadPoolExecutor(max_workers=1) if build else None
+    pending = None
+    if pool is not None:
+        pending = pool.submit(cached_superpoints, points, scene.colors, cfg.superpoints)
     try:
         next_id = _frame_loop(scene, provider, cfg, votes, observations, seconds, bar)
-        segments = None
+        segments = given
         if pending is not None:
             t0 = time.perf_counter()
             segments = pending.result()

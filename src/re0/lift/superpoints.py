@@ -17,8 +17,10 @@ legs, a box meeting the floor) cut the graph; a picture on a wall is cut by colo
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,6 +68,11 @@ class SuperpointConfig:
     min_labelled: float = 0.3
     """Unlabelled points of a superpoint take its label only when at least this fraction
     of the superpoint is labelled."""
+
+    use_segs_json: bool = True
+    """Use the scene's own ScanNet over-segmentation (``<scene>_vh_clean_2*.segs.json``,
+    ``segIndices``, as ScanNet ships with every scan) instead of building the graph, when
+    the file is there and has one entry per point of the cloud being segmented."""
 
     cache: bool = True
     """Keep each cloud's superpoints on disk (``$RE0_CACHE_DIR/superpoints``, keyed by the
@@ -241,3 +248,33 @@ def cached_superpoints(
     except OSError:
         Path(tmp).unlink(missing_ok=True)  # full disk: no entry, same result
     return seg
+
+
+def read_segs_json(root: Path | str, name: str, n_points: int) -> np.ndarray | None:
+    """ScanNet's own superpoints for a scene: (N,) int64 ids 0..S-1, or None.
+
+    Looks for ``<name>_vh_clean_2.0.010000.segs.json``, else the one ``*.segs.json`` in
+    ``root``. A file for another cloud (other length) or one that does not parse is
+    skipped with a warning naming it; the caller then builds superpoints itself.
+    """
+    root = Path(root)
+    exact = root / f"{name}_vh_clean_2.0.010000.segs.json"
+    found = [exact] if exact.is_file() else sorted(root.glob("*.segs.json"))
+    if len(found) != 1:
+        return None
+    path = found[0]
+    try:
+        seg = np.asarray(json.loads(path.read_text())["segIndices"], dtype=np.int64)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        warnings.warn(
+            f"{path}: unreadable ScanNet segments ({err}); building superpoints", stacklevel=2
+        )
+        return None
+    if seg.shape != (n_points,):
+        warnings.warn(
+            f"{path}: {seg.size} segment ids for a cloud of {n_points} points; "
+            "building superpoints",
+            stacklevel=2,
+        )
+        return None
+    return np.unique(seg, return_inverse=True)[1].astype(np.int64)
