@@ -127,3 +127,22 @@ def test_masks_command_reads_any_layout(synth: SynthScene, scans: Path, tmp_path
     assert main(["segment", str(scans / "captum"), "--out", str(out), "--masks",
                  f"precomputed:{masks}", "--quiet", *STEP, *k]) == 0  # fmt: skip
     assert _ap(synth, out, "captum")["AP50"] >= 0.95
+
+
+def test_query_reopens_the_scan_in_its_layout(
+    synth: SynthScene, scans: Path, tmp_path: Path
+) -> None:
+    """``re0 query --save-crops`` re-reads the frames: a TUM scan needs the layout and the
+    ``--intrinsics`` the segmentation was given, which summary.json records."""
+    from re0.semantics.search import SegmentationOutput, open_scene
+
+    out = tmp_path / "out"
+    argv = ["segment", str(scans / "captum"), "--out", str(out), "--masks", "oracle",
+            "--embedder", "none", "--quiet", *STEP, "--intrinsics", _intrinsics(synth)]  # fmt: skip
+    assert main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    scene = open_scene(SegmentationOutput(out, {}, summary))
+    assert scene.frame_ids == list(np.load(out / "instances.npz")["frame_ids"])
+    assert scene.n_points == 0  # frames only: the cloud is not fused again
+    frame = next(scene.frames())
+    assert frame.color_intrinsics.fx == pytest.approx(synth.color_intrinsics.fx)

@@ -144,8 +144,7 @@ def _write_extra_plys(
         (stage / "instances").mkdir()
         rgb = instance_rgb if fused_colors is None else fused_colors
         # One sort groups the points of every instance: no pass over the cloud per instance.
-        order = np.argsort(point_instance, kind="stable")
-        bounds = np.searchsorted(point_instance[order], np.arange(1, labels.size + 2))
+        order, bounds = instance_groups(point_instance, labels.size)
         for k in range(1, labels.size + 1):
             idx = order[bounds[k - 1] : bounds[k]]
             write_ply(stage / "instances" / f"{scene_name}_{k:03d}.ply", points[idx], rgb[idx])
@@ -153,29 +152,45 @@ def _write_extra_plys(
     return names
 
 
-def topdown_marks(
-    points: np.ndarray, point_instance: np.ndarray, labels: np.ndarray, most: int = 40
-) -> list[tuple[float, float, str]]:
-    """``(x, y, "k name")`` at the median x, y of each instance, for the ``most``
-    instances with the most points (walls and floor included: they are labelled too)."""
+def instance_names(labels: np.ndarray, summary: dict[str, Any] | None = None) -> list[str]:
+    """Label name per instance: ``summary["instances"][i]["name"]`` (semantics writes
+    them, for any vocabulary), else the ScanNet200 name of each class id ("" = none)."""
+    k = int(np.asarray(labels).shape[0])
+    listed = (summary or {}).get("instances")
+    if isinstance(listed, list) and len(listed) == k and all(isinstance(e, dict) for e in listed):
+        return [str(e.get("name") or "") for e in listed]
     from re0.evaluate.classes import SCANNET200_CLASSES
 
     names = dict(SCANNET200_CLASSES)
-    k = labels.shape[0]
+    return [names.get(int(v), "") if v > 0 else "" for v in np.asarray(labels).tolist()]
+
+
+def instance_groups(point_instance: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Point indices grouped by instance in one sort: instance ``i`` (1..k) owns
+    ``order[bounds[i - 1]:bounds[i]]``."""
+    order = np.argsort(point_instance, kind="stable")
+    bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
+    return order, bounds
+
+
+def topdown_marks(
+    points: np.ndarray, point_instance: np.ndarray, names: list[str], most: int = 40
+) -> list[tuple[float, float, str]]:
+    """``(x, y, "k name")`` at the median x, y of each instance, for the ``most``
+    instances with the most points (walls and floor included: they are labelled too)."""
+    k = len(names)
     if k == 0:
         return []
     counts = np.bincount(point_instance, minlength=k + 1)[1:]
     keep = np.sort(np.argsort(-counts, kind="stable")[:most]) + 1
-    order = np.argsort(point_instance, kind="stable")
-    bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
+    order, bounds = instance_groups(point_instance, k)
     marks = []
     for i in keep.tolist():
         idx = order[bounds[i - 1] : bounds[i]]
         if idx.size == 0:
             continue
         x, y = np.median(points[idx, :2], axis=0).tolist()
-        name = names.get(int(labels[i - 1]), "") if labels[i - 1] > 0 else ""
-        marks.append((float(x), float(y), f"{i} {name}".strip()))
+        marks.append((float(x), float(y), f"{i} {names[i - 1]}".strip()))
     return marks
 
 
@@ -297,7 +312,8 @@ def write_segmentation(
         names["ply"] = out / f"{scene_name}_instances.ply"
         names.update(_write_extra_plys(stage, out, scene_name, points, point_instance, lab,
                                        colors, fused_colors, export_instances))  # fmt: skip
-        topdown = topdown_png(points, colors, marks=topdown_marks(points, point_instance, lab))
+        marks = topdown_marks(points, point_instance, instance_names(lab, summary))
+        topdown = topdown_png(points, colors, marks=marks)
         _write_bytes(stage / f"{scene_name}_topdown.png", topdown)
         names["topdown"] = out / f"{scene_name}_topdown.png"
         summary = dict(summary)

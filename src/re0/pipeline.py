@@ -178,9 +178,21 @@ def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame
         yield from zip(batch, _predict(provider, batch), strict=True)
 
 
+def scene_superpoints(
+    scene: Scene, points: np.ndarray, config: SuperpointConfig
+) -> np.ndarray | None:
+    """The scene's superpoints: its own ScanNet ``segs.json`` when it ships one for this
+    cloud, else built (and cached) from the cloud; None when switched off."""
+    if not config.enabled:
+        return None
+    given = read_segs_json(scene.root, scene.name, scene.n_points) if config.use_segs_json else None
+    return given if given is not None else cached_superpoints(points, scene.colors, config)
+
+
 def _frame_loop(
     scene: Scene,
     provider: MaskProvider,
+    points: np.ndarray,
     cfg: SegmentConfig,
     votes: VoteTable,
     observations: list[FrameObservation],
@@ -194,7 +206,6 @@ def _frame_loop(
     """
     next_id = 1
     pos = 0
-    points = np.ascontiguousarray(scene.points, dtype=np.float32)
     batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
         t0 = time.perf_counter()
@@ -257,28 +268,16 @@ def segment(
         disable=(not progress) if progress is not None else None,
         leave=False,
     )
-    # Superpoints depend on the cloud alone: build them on a second thread while the
-    # frames stream (the heavy parts, kNN, eigh, matrix products, release the GIL), so on
-    # two cores their cost mostly hides behind decoding. seconds["superpoints"] is the
-    # wait after the frame loop plus the smoothing.
-    given = None
-    if cfg.superpoints.enabled and cfg.superpoints.use_segs_json:
-        given = read_segs_json(scene.root, scene.name, scene.n_points)
-    build = cfg.superpoints.enabled and given is None
-    pool = ThreadPoolExecutor(max_workers=1) if build else None
-    pending = None
-    if pool is not None:
-        pending = pool.submit(cached_superpoints, points, scene.colors, cfg.superpoints)
-    try:
-        next_id = _frame_loop(scene, provider, cfg, votes, observations, seconds, bar)
-        segments = given
-        if pending is not None:
-            t0 = time.perf_counter()
-            segments = pending.result()
-            seconds["superpoints"] += time.perf_counter() - t0
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True)
+    # Superpoints depend on the cloud alone: get them on a second thread while the frames
+    # stream (the heavy parts, kNN, eigh, matrix products, release the GIL), so on two
+    # cores their cost mostly hides behind decoding. seconds["superpoints"] is the wait
+    # after the frame loop plus the smoothing.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(scene_superpoints, scene, points, cfg.superpoints)
+        next_id = _frame_loop(scene, provider, points, cfg, votes, observations, seconds, bar)
+        t0 = time.perf_counter()
+        segments = pending.result()
+        seconds["superpoints"] += time.perf_counter() - t0
     bar.close()
 
     t0 = time.perf_counter()

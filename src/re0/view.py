@@ -28,7 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from re0.outputs import instance_colors, label_colors
+from re0.outputs import instance_colors, instance_names, label_colors
 from re0.scene.ply import read_ply
 from re0.scene.types import SceneError
 
@@ -98,12 +98,6 @@ class ViewData:
         return int(self.scores.shape[0])
 
 
-def _class_names() -> dict[int, str]:
-    from re0.evaluate.classes import SCANNET200_CLASSES
-
-    return dict(SCANNET200_CLASSES)
-
-
 def _embedder_spec(summary: dict[str, Any]) -> str | None:
     """The embedder the scene was segmented with, wherever ``summary.json`` keeps it."""
     config = summary.get("config") or {}
@@ -114,19 +108,6 @@ def _embedder_spec(summary: dict[str, Any]) -> str | None:
         if isinstance(spec, dict) and isinstance(spec.get("spec"), str):
             return str(spec["spec"])
     return None
-
-
-def _names_from(npz: Any, summary: dict[str, Any], labels: np.ndarray) -> list[str]:
-    """Label names: ``summary.json["instances"][i]["name"]`` (semantics writes them, for
-    any vocabulary), else ``label_names`` in the npz, else the ScanNet200 name of each id."""
-    k = labels.shape[0]
-    listed = summary.get("instances")
-    if isinstance(listed, list) and len(listed) == k and all(isinstance(e, dict) for e in listed):
-        return [str(e.get("name") or "") for e in listed]
-    if "label_names" in npz.files and npz["label_names"].shape == (k,):
-        return [str(v) for v in npz["label_names"].tolist()]
-    names = _class_names()
-    return [names.get(int(v), "") if v > 0 else "" for v in labels.tolist()]
 
 
 def load_result(out: Path | str) -> ViewData:
@@ -196,7 +177,7 @@ def load_result(out: Path | str) -> ViewData:
         point_instance=point_instance,
         scores=scores,
         labels=labels,
-        label_names=_names_from(npz, summary, labels),
+        label_names=instance_names(labels, summary),
         rgb=rgb,
         features=features,
         embedder=_embedder_spec(summary),
@@ -204,22 +185,14 @@ def load_result(out: Path | str) -> ViewData:
 
 
 def rank(features: np.ndarray, text: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray]:
-    """Instance ids (1-based) and cosine similarities of the ``top`` best matches.
+    """Instance ids (1-based) and cosine similarities of the ``top`` best matches
+    (:func:`re0.semantics.labels.rank_features`, which ``re0 query`` ranks by too)."""
+    from re0.semantics.labels import rank_features
 
-    Parameters
-    ----------
-    features : (K, D) float32, unit rows
-    text : (D,) or (1, D) float32, unit
-    top : int
-
-    Returns
-    -------
-    ids : (t,) int64, best first (ties broken by instance id)
-    sims : (t,) float32
-    """
-    sims = features @ np.asarray(text, np.float32).reshape(-1)
-    order = np.lexsort((np.arange(sims.size), -sims))[: max(0, top)]
-    return order.astype(np.int64) + 1, sims[order].astype(np.float32)
+    if top <= 0:  # the viewer's "no hits" (rank_features reads 0 as "all")
+        return np.zeros(0, np.int64), np.zeros(0, np.float32)
+    rows, sims = rank_features(features, text, top)
+    return rows + 1, sims
 
 
 def ray_pick(

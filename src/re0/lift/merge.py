@@ -124,7 +124,7 @@ class InstanceFrameTable:
         return self.best_count / np.maximum(self.visible, 1)
 
 
-def _group_max(
+def group_max(
     key: np.ndarray, value: np.ndarray, count: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per unique ``key``: (key, value of the largest count, that count); ties: smaller value."""
@@ -192,7 +192,7 @@ def _table(
     # (frame, root, mask) counts, then the best mask per (frame, root).
     fr = t.f * n_r + root[t.i]
     ckey, cnt = _sum_by(fr * span_j + t.j, t.c)
-    gkey, gmask, gcount = _group_max(ckey // span_j, ckey % span_j, cnt)
+    gkey, gmask, gcount = group_max(ckey // span_j, ckey % span_j, cnt)
     best_mask = np.zeros(len(vkey), np.int64)
     best_count = np.zeros(len(vkey), np.int64)
     pos = np.searchsorted(vkey, gkey)

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from re0.cachefiles import load_npy, save_npy
+from re0.lift.merge import group_max
 
 
 @dataclass
@@ -172,32 +173,23 @@ def smooth_labels(labels: np.ndarray, segments: np.ndarray, config: SuperpointCo
     n_seg = int(segments.max()) + 1
     size = np.bincount(segments, minlength=n_seg)
     labelled = np.bincount(segments[has], minlength=n_seg)
-    # Count (segment, label) pairs, then take each segment's most frequent label.
-    pair_seg, pair_lab, pair_cnt = _pair_counts(segments[has], labels[has])
-    order = np.lexsort((pair_lab, -pair_cnt, pair_seg))  # per segment: most votes, low id
-    first = np.ones(order.size, bool)
-    first[1:] = pair_seg[order][1:] != pair_seg[order][:-1]
-    best = order[first]
+    # Count (segment, label) pairs, then take each segment's most frequent label (ties:
+    # the lower label), as the merge's frame table does for masks.
+    span = int(labels.max()) + 1
+    pairs, counts = np.unique(
+        segments[has].astype(np.int64) * span + labels[has], return_counts=True
+    )
+    seg_ids, seg_best, seg_count = group_max(pairs // span, pairs % span, counts)
     seg_label = np.zeros(n_seg, np.int32)
     seg_frac = np.zeros(n_seg)
-    seg_label[pair_seg[best]] = pair_lab[best]
-    seg_frac[pair_seg[best]] = pair_cnt[best] / labelled[pair_seg[best]]
+    seg_label[seg_ids] = seg_best
+    seg_frac[seg_ids] = seg_count / labelled[seg_ids]
     clear = seg_frac >= config.min_majority
     relabel_labelled = clear[segments] & has
     relabel_empty = (clear & (labelled >= config.min_labelled * size))[segments] & ~has
     target = relabel_labelled | relabel_empty
     out[target] = seg_label[segments[target]]
     return out
-
-
-def _pair_counts(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unique (a, b) pairs of two non-negative int arrays with their counts."""
-    a = a.astype(np.int64)
-    b = b.astype(np.int64)
-    key = a * (int(b.max()) + 1) + b
-    uk, cnt = np.unique(key, return_counts=True)
-    base = int(b.max()) + 1
-    return uk // base, uk % base, cnt
 
 
 def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig) -> str:
@@ -229,24 +221,11 @@ def cached_superpoints(
 
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir() / "superpoints"
     path = folder / f"{superpoint_key(points, colors, config)}.npy"
-    try:
-        seg = np.load(path, allow_pickle=False)
-        if seg.shape == (points.shape[0],) and seg.dtype == np.int64:
-            return seg
-    except (OSError, ValueError, EOFError):
-        pass
+    seg = load_npy(path, (points.shape[0],))
+    if seg is not None and seg.dtype == np.int64:
+        return seg
     seg = superpoints(points, colors, config)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=folder)
-    except OSError:
-        return seg  # a cache that cannot be written (read-only home) costs speed only
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, seg)
-        os.replace(tmp, path)  # readers never see a partial entry
-    except OSError:
-        Path(tmp).unlink(missing_ok=True)  # full disk: no entry, same result
+    save_npy(path, seg)
     return seg
 
 

@@ -32,6 +32,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from PIL import Image
 
+from re0.cachefiles import load_npy, save_npy
 from re0.scene.types import SceneError
 
 #: CLIP's RGB normalisation (on 0..1 values).
@@ -289,22 +290,11 @@ class PackagedEmbedder:
             ).encode()
         ).hexdigest()[:16]
         path = _text_cache_dir() / f"imagenet1k-minilm-{key}.npy"
-        if cache and path.exists():
-            try:
-                arr = np.load(path)
-                if arr.shape == (1000, self.dim):
-                    return arr.astype(np.float32)
-            except (OSError, ValueError):
-                pass  # a corrupt entry: recompute and overwrite below
+        if cache and (hit := load_npy(path, (1000, self.dim))) is not None:
+            return hit.astype(np.float32)  # a corrupt entry loads as None: recomputed
         arr = self._prompted(self.class_names)
         if cache:
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-                np.save(tmp, arr)
-                os.replace(tmp, path)
-            except OSError:
-                pass  # a read-only cache only costs time
+            save_npy(path, arr)
         return arr
 
     def _onnx_session(self, weights: Path, cache: bool) -> Any:

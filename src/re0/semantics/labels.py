@@ -265,10 +265,22 @@ def query(
     """
     texts = [text] if isinstance(text, str) else list(text)
     q = l2_normalise(embedder.embed_texts(texts).mean(axis=0))
+    rows, sims = rank_features(features, q, top)
+    return [(int(i), float(v)) for i, v in zip(rows, sims, strict=True)]
+
+
+def rank_features(
+    features: np.ndarray, query_vec: np.ndarray, top: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of ``features`` by cosine similarity to a unit vector, best first.
+
+    Instances without a feature (zero rows) are left out; ties keep row order.
+    ``top <= 0`` returns all. Returns ``(rows int64, similarities float32)``.
+    """
     feats = np.asarray(features, dtype=np.float32)
-    sim = feats @ q
+    sim = feats @ np.asarray(query_vec, np.float32).reshape(-1)
     rows = np.flatnonzero(np.linalg.norm(feats, axis=1) > 0)
     order = rows[np.argsort(-sim[rows], kind="stable")]
     if top > 0:
         order = order[:top]
-    return [(int(i), float(sim[i])) for i in order]
+    return order.astype(np.int64), sim[order].astype(np.float32)

@@ -112,17 +112,27 @@ def rank_instances(seg: SegmentationOutput, text: str, embedder: Any, top: int =
     ]
 
 
-def open_scene(seg: SegmentationOutput) -> Scene:
-    """The segmented scene, read with the frame settings the segmentation used."""
-    from re0.scene.scannet import ReadConfig, read_scannet
+def open_scene(seg: SegmentationOutput, cloud: bool = False) -> Scene:
+    """The segmented scene, read in its layout with the frame and source settings the
+    segmentation used (``summary.json``'s config). ``cloud=False``: frames only, which
+    is all the crops need (a mesh-free scan is not fused again)."""
+    from re0.scene.fuse import FuseConfig
+    from re0.scene.readers import SourceConfig
+    from re0.scene.readers import open_scene as open_scan
+    from re0.scene.scannet import ReadConfig
 
-    read = dict(seg.summary.get("config", {}).get("read", {}))
+    config = seg.summary.get("config", {})
+    read = dict(config.get("read", {}))
     if "size" in read:
         read["size"] = tuple(read["size"])
+    source = dict(config.get("source", {}))
+    source["fuse"] = FuseConfig(**source.get("fuse", {}))
+    if source.get("intrinsics") is not None:
+        source["intrinsics"] = tuple(source["intrinsics"])
     scene_dir = Path(seg.summary.get("scene_dir", ""))
-    if not scene_dir.is_dir():
+    if not scene_dir.exists():
         raise SceneError(f"{scene_dir}: scene folder of {seg.out} not found (was it moved?)")
-    return read_scannet(scene_dir, ReadConfig(**read))
+    return open_scan(scene_dir, ReadConfig(**read), SourceConfig(**source), cloud=cloud)
 
 
 def save_crops(seg: SegmentationOutput, hits: list[Hit], folder: Path) -> list[Path]:
@@ -190,13 +200,17 @@ def write_hits_ply(seg: SegmentationOutput, hits: list[Hit], path: Path) -> Path
     from re0.scene.ply import read_ply, write_ply
 
     scene_name = str(seg.summary.get("scene", ""))
-    inst_ply = seg.out / f"{scene_name}_instances.ply"
-    try:
-        scene = open_scene(seg)
-        points, colors = scene.points, scene.colors
-    except SceneError:
-        # The scene moved: the output's own PLY has the same points (instance colours).
-        points, colors = read_ply(inst_ply)
+    # The scan's own colours: the fused cloud beside the outputs (mesh-free scans), else
+    # the scan's cloud; if the scan moved, the instance PLY has the same points.
+    fused = seg.out / f"{scene_name}_fused.ply"
+    if fused.is_file():
+        points, colors = read_ply(fused)
+    else:
+        try:
+            scene = open_scene(seg, cloud=True)
+            points, colors = scene.points, scene.colors
+        except SceneError:
+            points, colors = read_ply(seg.out / f"{scene_name}_instances.ply")
     pi = seg.arrays["point_instance"]
     if points.shape[0] != pi.shape[0]:
         raise SceneError(f"{seg.out}: scene has {points.shape[0]} points, outputs {pi.shape[0]}")

@@ -1,0 +1,40 @@
+"""On-disk ``.npy`` cache entries: validated on read, written atomically, never fatal.
+
+Used for what is derived from inputs and slow to recompute (superpoints of a cloud, the
+text embeddings of a vocabulary). A cache only ever costs time: an entry that does not
+load or has the wrong shape is recomputed, and one that cannot be written is skipped.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def load_npy(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The array at ``path`` if it loads and has ``shape``, else None."""
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError):
+        return None
+    return arr if arr.shape == shape else None
+
+
+def save_npy(path: Path, arr: np.ndarray) -> None:
+    """Write ``arr`` to ``path`` through a temporary file and a rename, so readers never
+    see a partial entry; a folder that cannot be written (read-only home, full disk)
+    leaves no entry and no error."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=path.parent)
+    except OSError:
+        return
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.save(f, arr)
+        os.replace(tmp, path)
+    except OSError:
+        Path(tmp).unlink(missing_ok=True)
