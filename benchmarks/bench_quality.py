@@ -9,9 +9,17 @@ system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with re
 views and approximate ground truth). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nosize`` (no
-size prior on the scores), ``re0-nomerge``; ``--set stage.field=value`` overrides a config
-field in every re0 variant (for sweeps); ``sam`` masks come
+size prior on the scores), ``re0-noplanes`` (no planar-instance cleanup), ``re0-noleft`` (no
+leftover instances), ``re0-nomerge``; ``--set stage.field=value`` overrides a config
+field in every re0 variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of
+the ``sam`` masks for every variant); ``sam`` masks come
 from the on-disk mask cache after the first run, so a rerun costs seconds.
+
+Columns: ``inst`` predicted instances; ``objs`` evaluated GT objects (walls and floor
+out); ``medIoU`` the median over objects of the best IoU with any prediction; ``split``
+objects that two or more predictions each hold >= 20 % of (under-merged); ``merged``
+objects sharing a prediction that holds >= 20 % of another object too (over-merged);
+``unasg`` share of the objects' points no instance holds.
 """
 
 from __future__ import annotations
@@ -50,12 +58,15 @@ VARIANTS = {
     "re0-nomerge": ("re0", {"merge.enabled": False}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
+    "re0-noplanes": ("re0", {"planes.enabled": False}),
+    "re0-noleft": ("re0", {"filter.leftover_min_points": 0}),
 }
 
 
 def run(
     scene: Path, masks: str, variant: str, frame_step: int, overrides: dict[str, object]
 ) -> dict[str, float]:
+    from re0.evaluate.diagnostics import diagnose
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.masks.cache import CachedProvider
     from re0.masks.providers import make_provider
@@ -66,26 +77,40 @@ def run(
     cfg = SegmentConfig(method=method)
     cfg.read = ReadConfig(frame_step=frame_step)
     cfg.apply_method()
-    for key, value in {**(overrides if method == "re0" else {}), **fields}.items():
+    sam_fields = {k[4:]: v for k, v in overrides.items() if k.startswith("sam.")}
+    stage_fields = {k: v for k, v in overrides.items() if not k.startswith("sam.")}
+    for key, value in {**(stage_fields if method == "re0" else {}), **fields}.items():
         stage, name = key.split(".")
         setattr(getattr(cfg, stage), name, value)
     sc = read_scannet(scene, cfg.read)
-    prov = make_provider(masks, sc)
     if masks == "sam":
-        prov = CachedProvider(prov)
+        from re0.masks.sam import make_sam_provider
+
+        prov = CachedProvider(make_sam_provider(**sam_fields))
+    else:
+        prov = make_provider(masks, sc)
     t0 = time.perf_counter()
     res = segment(sc, prov, cfg, progress=False)
     secs = time.perf_counter() - t0
     gt = read_gt(scene / "gt" / f"{sc.name}.txt")
     preds = [(res.point_instance == k + 1, 0, float(res.scores[k])) for k in range(res.n_instances)]
     ev = evaluate_arrays({sc.name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
+    diag = diagnose(gt, res.point_instance)
     return {
+        "objects": int(diag.gt_ids.size),
+        "median_iou": diag.median_best_iou,
+        "split": int(diag.split.sum()),
+        "merged": int(diag.merged.sum()),
+        "obj_unassigned": diag.unassigned,
         "AP": ev["AP"],
         "AP50": ev["AP50"],
         "AP25": ev["AP25"],
         "instances": res.n_instances,
         "unassigned": float(np.mean(res.point_instance == 0)),
-        "seconds_3d": sum(res.seconds[k] for k in ("project", "align", "superpoints", "merge")),
+        "seconds_3d": sum(
+            res.seconds.get(k, 0.0)
+            for k in ("project", "align", "superpoints", "merge", "planes", "filter")
+        ),
         "seconds": secs,
     }
 
@@ -104,7 +129,8 @@ def main() -> int:
         overrides[key] = json.loads(value)
     head = (
         f"{'scene':<14}{'masks':<14}{'variant':<12}{'AP':>7}{'AP50':>7}{'AP25':>7}"
-        f"{'inst':>6}{'unassigned':>11}{'3D s':>7}{'total s':>8}"
+        f"{'inst':>6}{'objs':>5}{'medIoU':>7}{'split':>6}{'merged':>7}{'unasg':>6}"
+        f"{'3D s':>6}{'total s':>8}"
     )
     print(f"class-agnostic ScanNet AP, frame step {args.frame_step}; overrides: {overrides}")
     print(head)
@@ -119,8 +145,9 @@ def main() -> int:
                 r = run(d, masks, variant, args.frame_step, overrides)
                 print(
                     f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
-                    f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unassigned']:>11.3f}"
-                    f"{r['seconds_3d']:>7.2f}{r['seconds']:>8.1f}",
+                    f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['objects']:>5d}"
+                    f"{r['median_iou']:>7.2f}{r['split']:>6d}{r['merged']:>7d}"
+                    f"{r['obj_unassigned']:>6.2f}{r['seconds_3d']:>6.2f}{r['seconds']:>8.1f}",
                     flush=True,
                 )
     return 0

@@ -16,7 +16,14 @@ import numpy as np
 from tqdm import tqdm
 
 from re0.lift.align import AlignConfig, align
-from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel, size_prior
+from re0.lift.filter import (
+    FilterConfig,
+    cluster_leftovers,
+    fill_unassigned,
+    filter_small,
+    relabel,
+    size_prior,
+)
 from re0.lift.merge import (
     FrameObservation,
     MergeConfig,
@@ -24,6 +31,7 @@ from re0.lift.merge import (
     instance_scores,
     merge_instances,
 )
+from re0.lift.planes import PlaneConfig, detach_from_planes
 from re0.lift.projection import ProjectionConfig, project
 from re0.lift.superpoints import (
     SuperpointConfig,
@@ -57,6 +65,7 @@ class SegmentConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     superpoints: SuperpointConfig = field(default_factory=SuperpointConfig)
     hygiene: HygieneConfig = field(default_factory=HygieneConfig)
+    planes: PlaneConfig = field(default_factory=PlaneConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     embedder: str = "packaged"
@@ -90,8 +99,10 @@ class SegmentConfig:
             self.align.passes = 1
             self.filter.fill_radius = 0.0
             self.filter.size_scale = 0.0
+            self.filter.leftover_min_points = 0
             self.superpoints.enabled = False
             self.hygiene.split_depth_edges = False
+            self.planes.enabled = False
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -230,7 +241,8 @@ def _frame_loop(
             t2 = time.perf_counter()
             seconds["project"] += t1 - t0
             seconds["align"] += t2 - t1
-            observations.append(FrameObservation(pos, proj.index, mask, proj.pixel))
+            camera = np.asarray(frame.pose[:3, 3], dtype=np.float64)
+            observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera))
             pos += 1
             bar.update(1)
     return next_id
@@ -256,7 +268,8 @@ def segment(
     """
     cfg = config or SegmentConfig()
     seconds = {
-        k: 0.0 for k in ("read", "masks", "project", "align", "superpoints", "merge", "filter")
+        k: 0.0
+        for k in ("read", "masks", "project", "align", "superpoints", "merge", "planes", "filter")
     }
     points = np.ascontiguousarray(scene.points, dtype=np.float32)
     votes = VoteTable(scene.n_points)
@@ -299,7 +312,15 @@ def segment(
     seconds["merge"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    cameras = np.array([o.camera for o in observations if o.camera is not None]).reshape(-1, 3)
+    merged, n_detached = detach_from_planes(points, merged, cameras, cfg.planes)
+    seconds["planes"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     kept = filter_small(merged, cfg.filter.min_points)
+    kept, n_leftover = cluster_leftovers(
+        points, kept, cfg.filter.leftover_radius, cfg.filter.leftover_min_points
+    )
     kept = fill_unassigned(points, kept, cfg.filter.fill_radius)
     if segments is not None and cfg.superpoints.after_fill:
         kept = smooth_labels(kept, segments, cfg.superpoints)
@@ -320,6 +341,8 @@ def segment(
         "instances_merged": int(np.unique(merged[merged > 0]).size),
         "instances": int(scores.size),
         "merge_iterations": iters,
+        "instances_detached": n_detached,
+        "instances_leftover": n_leftover,
         "points_unassigned": int((point_instance == 0).sum()),
         "vote_entries": votes.n_entries,
     }

@@ -79,12 +79,15 @@ class FrameObservation:
         Mask id of each visible point in this frame (0 = background).
     pixel : (V, 2) int16
         (row, col) of each point at the processing resolution.
+    camera : (3,) float64 or None
+        The camera centre in world coordinates.
     """
 
     frame: int
     index: np.ndarray
     mask: np.ndarray
     pixel: np.ndarray
+    camera: np.ndarray | None = None
 
 
 @dataclass
