@@ -1,6 +1,7 @@
 """Benchmark of the 3D stages against frame decoding, with peak memory.
 
     .venv/bin/python benchmarks/bench_lift.py [--frame-step 1] [--scenes synth,scene0378_00]
+        [--methods re0,paper] [--cold]
 
 For each scene: the seconds spent decoding frames (``read``), in projection, in
 alignment + votes, in the merge, the ratio of the 3D stages (projection to merge) to
@@ -8,6 +9,9 @@ decoding, points x frames per second of the 3D stages, and the peak resident mem
 of the process that ran it. Masks come from a cache made once (``classical`` masks for
 real scans, ground-truth images for the synthetic scene), so mask time is not in the
 3D figures. Each scene runs in its own process so that peak memory is its own.
+``--methods`` runs each scene with every listed method (``paper`` = the paper's 3D
+core; 3D / paper = the method's 3D seconds over the paper's); ``--cold`` builds
+superpoints without their on-disk cache (a first run on a new cloud).
 """
 
 from __future__ import annotations
@@ -41,20 +45,24 @@ def make_masks(scene_dir: Path, out: Path, frame_step: int) -> None:
         write_label_png(out / f"{fid}.png", prov(sc.load_frame(fid)))
 
 
-def run_one(scene_dir: Path, masks: str, frame_step: int) -> dict[str, float]:
+def run_one(
+    scene_dir: Path, masks: str, frame_step: int, method: str = "re0", cold: bool = False
+) -> dict[str, float]:
     """Segment one scene in this process; return timings and peak memory."""
     from re0.masks.providers import make_provider
     from re0.pipeline import SegmentConfig, segment
     from re0.scene.scannet import ReadConfig, read_scannet
 
-    cfg = SegmentConfig()
+    cfg = SegmentConfig(method=method)
     cfg.read = ReadConfig(frame_step=frame_step)
+    cfg.apply_method()
+    cfg.superpoints.cache = not cold
     sc = read_scannet(scene_dir, cfg.read)
     t0 = time.perf_counter()
     res = segment(sc, make_provider(masks, sc), cfg, progress=False)
     total = time.perf_counter() - t0
     s = res.seconds
-    lift = s["project"] + s["align"] + s.get("superpoints", 0.0) + s["merge"]
+    lift = sum(s.get(k, 0.0) for k in ("project", "align", "superpoints", "merge", "planes"))
     return {
         "frames": len(sc.frame_ids),
         "points": sc.n_points,
@@ -77,10 +85,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--frame-step", type=int, default=1)
     ap.add_argument("--scenes", default="synth,scene0378_00")
-    ap.add_argument("--one", nargs=2, metavar=("SCENE_DIR", "MASKS"), help=argparse.SUPPRESS)
+    ap.add_argument("--methods", default="re0")
+    ap.add_argument("--cold", action="store_true")
+    ap.add_argument(
+        "--one", nargs=3, metavar=("SCENE_DIR", "MASKS", "METHOD"), help=argparse.SUPPRESS
+    )
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(run_one(Path(args.one[0]), args.one[1], args.frame_step)))
+        one = args.one
+        print(json.dumps(run_one(Path(one[0]), one[1], args.frame_step, one[2], args.cold)))
         return 0
 
     rows = []
@@ -100,34 +113,28 @@ def main() -> int:
             mdir = WORK / f"masks_{name}_classical"
             make_masks(scene_dir, mdir, args.frame_step)
             masks = f"precomputed:{mdir}"
-        out = subprocess.run(
-            [
-                sys.executable,
-                __file__,
-                "--frame-step",
-                str(args.frame_step),
-                "--one",
-                str(scene_dir),
-                masks,
-            ],  # fmt: skip
-            check=True,
-            capture_output=True,
-            text=True,
-        )
-        rows.append((name, json.loads(out.stdout.strip().splitlines()[-1])))
+        for method in args.methods.split(","):
+            cmd = [sys.executable, __file__, "--frame-step", str(args.frame_step)]
+            cmd += ["--cold"] * args.cold + ["--one", str(scene_dir), masks, method]
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+            rows.append((name, method, json.loads(out.stdout.strip().splitlines()[-1])))
 
     head = (
-        f"{'scene':<14}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}{'align':>7}"
+        f"{'scene':<14}{'method':<7}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}"
+        f"{'align':>7}"
         f"{'superpt':>8}{'merge':>7}{'3D s':>7}{'3D/read':>8}{'Mpt*fr/s':>9}{'peak MB':>8}"
     )
-    print(f"frame step {args.frame_step}; masks from a cache (not timed in 3D)")
+    cache = "superpoints built (no cache)" if args.cold else "superpoint cache used"
+    print(f"frame step {args.frame_step}; masks from a cache (not timed in 3D); {cache}")
     print(head)
     print("-" * len(head))
-    for name, r in rows:
+    paper = {name: r["lift"] for name, method, r in rows if method == "paper"}
+    for name, method, r in rows:
+        rel = f"{r['lift'] / paper[name]:>7.2f}" if name in paper else f"{'-':>7}"
         print(
-            f"{name:<14}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
+            f"{name:<14}{method:<7}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
             f"{r['align']:>7.2f}{r['superpoints']:>8.2f}{r['merge']:>7.2f}{r['lift']:>7.2f}{r['ratio']:>8.2f}"
-            f"{r['pf_per_s'] / 1e6:>9.1f}{r['peak_mb']:>8.0f}"
+            f"{r['pf_per_s'] / 1e6:>9.1f}{r['peak_mb']:>8.0f}{rel}"
         )
     return 0
 

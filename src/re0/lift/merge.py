@@ -140,6 +140,21 @@ def group_max(
     return key[sel], value[sel], count[sel]
 
 
+def _sorted_group_max(
+    key: np.ndarray, value: np.ndarray, count: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`group_max` for ``key`` sorted and ``value`` ascending within a key (the
+    output of ``np.unique`` on ``key * span + value``): linear, no sort."""
+    if key.size == 0:
+        return key, value, count
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    seg = np.repeat(np.arange(start.size), np.diff(np.r_[start, key.size]))
+    top = np.maximum.reduceat(count, start)
+    hit = np.flatnonzero(count == top[seg])
+    first = hit[np.r_[True, seg[hit][1:] != seg[hit][:-1]]]  # smallest value on ties
+    return key[first], value[first], count[first]
+
+
 def _sum_by(key: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique keys and the sum of ``weight`` per key."""
     uniq, inv = np.unique(key, return_inverse=True)
@@ -195,7 +210,7 @@ def _table(
     # (frame, root, mask) counts, then the best mask per (frame, root).
     fr = t.f * n_r + root[t.i]
     ckey, cnt = _sum_by(fr * span_j + t.j, t.c)
-    gkey, gmask, gcount = group_max(ckey // span_j, ckey % span_j, cnt)
+    gkey, gmask, gcount = _sorted_group_max(ckey // span_j, ckey % span_j, cnt)
     best_mask = np.zeros(len(vkey), np.int64)
     best_count = np.zeros(len(vkey), np.int64)
     pos = np.searchsorted(vkey, gkey)
@@ -235,6 +250,16 @@ def _seen(tab: InstanceFrameTable, cfg: MergeConfig) -> np.ndarray:
     return (tab.alpha > min(cfg.k_proj, cfg.k_seen)) | (tab.visible >= cfg.min_seen_points)
 
 
+def _pair_counts(
+    rows: np.ndarray, cols: np.ndarray, n_rows: int, n_cols: int, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
+    """For the 0/1 matrix with ones at (rows, cols): the dot products of columns a[k] and
+    b[k]. Only the candidate pairs are computed, not the whole (n_cols x n_cols) product,
+    which dominated the merge with thousands of instances."""
+    m = sparse.csc_matrix((np.ones(rows.size, np.int32), (rows, cols)), shape=(n_rows, n_cols))
+    return np.asarray(m[:, a].multiply(m[:, b]).sum(axis=0)).ravel().astype(np.int64)
+
+
 def _frames_apart(
     tab: InstanceFrameTable, cfg: MergeConfig, a: np.ndarray, b: np.ndarray
 ) -> np.ndarray:
@@ -245,14 +270,11 @@ def _frames_apart(
     n_r = len(tab.n_points)
     seen = _seen(tab, cfg) & (tab.best_mask > 0)
     f, r, j = tab.frame[seen], tab.inst[seen], tab.best_mask[seen]
-    ones = np.ones(f.size, np.int32)
     n_f = int(f.max(initial=0)) + 1
-    w = sparse.csr_matrix((ones, (f, r)), shape=(n_f, n_r))
-    both = np.asarray((w.T @ w).tocsr()[a, b]).ravel()
+    both = _pair_counts(f, r, n_f, n_r, a, b)
     span_j = int(j.max(initial=0)) + 1
     _, group = np.unique(f * span_j + j, return_inverse=True)
-    g = sparse.csr_matrix((ones, (group, r)), shape=(int(group.max(initial=0)) + 1, n_r))
-    same = np.asarray((g.T @ g).tocsr()[a, b]).ravel()
+    same = _pair_counts(group, r, int(group.max(initial=0)) + 1, n_r, a, b)
     return both - same
 
 
