@@ -104,3 +104,13 @@ def test_diagnostics_count_splits_and_merges() -> None:
     assert d.unassigned == 0.0
     pred[:50] = 0
     assert abs(diagnose(gt, pred).unassigned - 50 / 300) < 1e-12
+
+
+def test_paper_method_and_flag_switch_it_off() -> None:
+    from re0.cli import build_parser, segment_config
+    from re0.pipeline import SegmentConfig
+
+    assert SegmentConfig().planes.enabled
+    assert not SegmentConfig(method="paper").apply_method().planes.enabled
+    args = build_parser().parse_args(["segment", "S", "--out", "O", "--no-planes"])
+    assert not segment_config(args).planes.enabled

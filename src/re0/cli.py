@@ -23,6 +23,7 @@ from re0.configdoc import doc
 from re0.lift.align import AlignConfig
 from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
+from re0.lift.planes import PlaneConfig
 from re0.lift.projection import ProjectionConfig
 from re0.lift.superpoints import SuperpointConfig
 from re0.masks.hygiene import HygieneConfig
@@ -145,6 +146,12 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         + doc(SuperpointConfig, "enabled"),
     )
     g.add_argument(
+        "--no-planes",
+        action="store_true",
+        help="no planar-instance cleanup (re0; --method paper implies it): "
+        + doc(PlaneConfig, "enabled"),
+    )
+    g.add_argument(
         "--min-points",
         type=int,
         default=FilterConfig.min_points,
@@ -193,6 +200,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
     cfg.hygiene = HygieneConfig(split_depth_edges=not getattr(args, "no_mask_split", False))
+    cfg.planes = PlaneConfig(enabled=not getattr(args, "no_planes", False))
     cfg.superpoints = SuperpointConfig(
         enabled=not args.no_superpoints, cache=not getattr(args, "no_cache", False)
     )

@@ -26,7 +26,7 @@ class PlaneConfig:
     """Planar-instance cleanup (re0; the paper has none)."""
 
     enabled: bool = True
-    """Switch the step off (``--method paper`` does)."""
+    """Cut off what stands out of planar instances (re0; the paper has no such step)."""
 
     min_points: int = 2000
     """Instances with fewer points are left alone (too small to be a structural plane)."""
