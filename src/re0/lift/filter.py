@@ -107,19 +107,15 @@ def cluster_leftovers(
 ) -> tuple[np.ndarray, int]:
     """Connected pieces of unlabelled points with at least ``min_points`` points become
     new instances (ids above the input's maximum). Returns (labels, new instances)."""
-    from re0.lift.planes import radius_components
+    from re0.lift.planes import number_pieces, radius_components
 
     out = labels.astype(np.int32, copy=True)
     free = np.flatnonzero(out == 0)
     if min_points <= 0 or free.size < min_points:
         return out, 0
     comp = radius_components(points[free], radius)
-    size = np.bincount(comp)
-    big = np.flatnonzero(size >= min_points)
-    fresh = np.zeros(size.size, np.int32)
-    fresh[big] = int(out.max(initial=0)) + 1 + np.arange(big.size, dtype=np.int32)
-    out[free] = fresh[comp]
-    return out, int(big.size)
+    out[free], new = number_pieces(comp, min_points, int(out.max(initial=0)) + 1)
+    return out, new
 
 
 def size_prior(scores: np.ndarray, n_points: np.ndarray, scale: float) -> np.ndarray:

@@ -111,6 +111,16 @@ def radius_components(pts: np.ndarray, radius: float) -> np.ndarray:
     return connected_components(g, directed=False)[1]
 
 
+def number_pieces(comp: np.ndarray, min_size: int, first_id: int) -> tuple[np.ndarray, int]:
+    """Ids for component labels ``comp``: components of at least ``min_size`` members
+    get ``first_id, first_id + 1, ...``, smaller ones 0. Returns (ids per member, count)."""
+    size = np.bincount(comp)
+    big = np.flatnonzero(size >= min_size)
+    fresh = np.zeros(size.size, np.int32)
+    fresh[big] = first_id + np.arange(big.size, dtype=np.int32)
+    return fresh[comp], int(big.size)
+
+
 def detach_from_planes(
     points: np.ndarray,
     labels: np.ndarray,
@@ -162,11 +172,7 @@ def detach_from_planes(
         if cut.size == 0:
             continue
         comp = radius_components(points[cut], cfg.link_radius)
-        size = np.bincount(comp)
-        big = np.flatnonzero(size >= cfg.min_component)
-        fresh = np.zeros(size.size, np.int32)
-        fresh[big] = next_id + np.arange(big.size, dtype=np.int32)
-        out[cut] = fresh[comp]
-        next_id += big.size
-        new += big.size
+        out[cut], k = number_pieces(comp, cfg.min_component, next_id)
+        next_id += k
+        new += k
     return out, new
