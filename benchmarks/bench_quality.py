@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_quality.py [--scenes synth3,scene0470_00]
         [--masks oracle,oracle-noisy,sam] [--frame-step 10]
         [--variants paper,re0,re0-nosp] [--set superpoints.max_color_diff=0.1 ...]
+        [--key-motion 0.1,8]
 
 Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
 system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
@@ -64,7 +65,12 @@ VARIANTS = {
 
 
 def run(
-    scene: Path, masks: str, variant: str, frame_step: int, overrides: dict[str, object]
+    scene: Path,
+    masks: str,
+    variant: str,
+    frame_step: int,
+    overrides: dict[str, object],
+    key_motion: tuple[float, float] | None = None,
 ) -> dict[str, float]:
     from re0.evaluate.diagnostics import diagnose
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
@@ -75,7 +81,7 @@ def run(
 
     method, fields = VARIANTS[variant]
     cfg = SegmentConfig(method=method)
-    cfg.read = ReadConfig(frame_step=frame_step)
+    cfg.read = ReadConfig(frame_step=frame_step, key_motion=key_motion)
     cfg.apply_method()
     sam_fields = {k[4:]: v for k, v in overrides.items() if k.startswith("sam.")}
     stage_fields = {k: v for k, v in overrides.items() if not k.startswith("sam.")}
@@ -121,18 +127,29 @@ def main() -> int:
     ap.add_argument("--masks", default="oracle,oracle-noisy,sam")
     ap.add_argument("--frame-step", type=int, default=10)
     ap.add_argument("--variants", default="paper,re0,re0-nosp")
+    ap.add_argument(
+        "--key-motion",
+        default=None,
+        metavar="METRES,DEGREES",
+        help="key frames by camera motion, every variant (after --frame-step)",
+    )
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE")
     args = ap.parse_args()
     overrides: dict[str, object] = {}
     for item in args.set:
         key, _, value = item.partition("=")
         overrides[key] = json.loads(value)
+    key_motion = None
+    if args.key_motion:
+        move, turn = (float(v) for v in args.key_motion.split(","))
+        key_motion = (move, turn)
     head = (
         f"{'scene':<14}{'masks':<14}{'variant':<12}{'AP':>7}{'AP50':>7}{'AP25':>7}"
         f"{'inst':>6}{'objs':>5}{'medIoU':>7}{'split':>6}{'merged':>7}{'unasg':>6}"
         f"{'3D s':>6}{'total s':>8}"
     )
-    print(f"class-agnostic ScanNet AP, frame step {args.frame_step}; overrides: {overrides}")
+    keys = f", key motion {key_motion}" if key_motion else ""
+    print(f"class-agnostic ScanNet AP, frame step {args.frame_step}{keys}; overrides: {overrides}")
     print(head)
     print("-" * len(head))
     for name in args.scenes.split(","):
@@ -142,7 +159,7 @@ def main() -> int:
             continue
         for masks in args.masks.split(","):
             for variant in args.variants.split(","):
-                r = run(d, masks, variant, args.frame_step, overrides)
+                r = run(d, masks, variant, args.frame_step, overrides, key_motion)
                 print(
                     f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
                     f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['objects']:>5d}"

@@ -86,3 +86,29 @@ def test_empty_folder_and_bad_size(tmp_path: Path) -> None:
     with pytest.raises(SceneError, match="HxW"):
         parse_size("240by320")
     assert parse_size("240x320") == (240, 320)
+
+
+def test_key_frames_by_camera_motion() -> None:
+    import argparse
+
+    from re0.cli import parse_key_motion
+    from re0.scene.scannet import select_keyframes
+
+    def pose(x: float, yaw_deg: float) -> np.ndarray:
+        a = np.radians(yaw_deg)
+        p = np.eye(4)
+        p[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+        p[0, 3] = x
+        return p
+
+    # 3 cm steps along x, then turning on the spot in 3 degree steps.
+    poses = np.stack(
+        [pose(0.03 * k, 0) for k in range(8)] + [pose(0.21, 3 * k) for k in range(1, 9)]
+    )
+    keys = select_keyframes(poses, (0.1, 8.0))
+    # 0 -> 4 (12 cm) -> 8 (same place, turned 3 deg: no) ... turns 9 deg at index 10.
+    assert list(keys) == [0, 4, 10, 13]
+    assert list(select_keyframes(poses, None)) == list(range(len(poses)))
+    assert parse_key_motion("0.1,8") == (0.1, 8.0)
+    with pytest.raises(argparse.ArgumentTypeError):
+        parse_key_motion("0.1")

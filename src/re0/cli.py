@@ -61,12 +61,30 @@ def add_frame_options(g: Any) -> None:
         "--frame-step", type=int, default=ReadConfig.frame_step, help=doc(ReadConfig, "frame_step")
     )
     g.add_argument(
+        "--key-motion",
+        type=parse_key_motion,
+        default=None,
+        metavar="METRES,DEGREES",
+        help=doc(ReadConfig, "key_motion") + " Example: --frame-step 1 --key-motion 0.1,8",
+    )
+    g.add_argument(
         "--size",
         type=parse_size,
         default=ReadConfig().size,
         metavar="HxW",
         help=doc(ReadConfig, "size", "240x320"),
     )
+
+
+def parse_key_motion(text: str) -> tuple[float, float]:
+    """``"0.1,8"`` -> (0.1 metres, 8 degrees); both must be positive."""
+    try:
+        move, turn = (float(v) for v in text.split(","))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected METRES,DEGREES, e.g. 0.1,8") from err
+    if not (move > 0 and turn > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: metres and degrees must be positive")
+    return move, turn
 
 
 def add_segment_options(p: argparse.ArgumentParser) -> None:
@@ -193,7 +211,12 @@ def segment_config(args: argparse.Namespace) -> Any:
     from re0.pipeline import SegmentConfig
 
     cfg = SegmentConfig(method=args.method)
-    cfg.read = ReadConfig(frame_step=args.frame_step, size=tuple(args.size), ply=args.ply)
+    cfg.read = ReadConfig(
+        frame_step=args.frame_step,
+        size=tuple(args.size),
+        ply=args.ply,
+        key_motion=getattr(args, "key_motion", None),
+    )
     cfg.source = source_config(args)
     cfg.projection = ProjectionConfig(depth_tol=args.depth_tol, depth_rel_tol=args.depth_rel_tol)
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
@@ -418,7 +441,7 @@ def cmd_masks(args: argparse.Namespace) -> int:
     from re0.pipeline import predict_frames
     from re0.scene.readers import open_scene
 
-    read = ReadConfig(frame_step=args.frame_step, size=args.size)
+    read = ReadConfig(frame_step=args.frame_step, size=args.size, key_motion=args.key_motion)
     scene = open_scene(args.scene, read, source_config(args), cloud=False)
     provider = cached(make_provider(args.masks, scene), args.masks, args.no_cache)
     out = prepare_out_dir(args.out)

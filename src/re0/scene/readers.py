@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ from re0.scene.scannet import (
     pose_problem,
     read_matrix,
     read_scannet,
+    select_keyframes,
     warn_skipped,
 )
 from re0.scene.types import Frame, Intrinsics, Scene, SceneError
@@ -286,6 +287,10 @@ def _build(listing: _Listing, cfg: ReadConfig, cameras: Cameras, depth_scale: fl
         reasons = "; ".join(list(skipped.values())[:3]) or "no frames listed"
         raise SceneError(f"{root}: no usable frames ({reasons})")
     warn_skipped(root, skipped, listing.total, stacklevel=4)
+    if cfg.key_motion is not None:
+        order = list(kept)
+        keys = select_keyframes(np.stack([kept[f].pose for f in order]), cfg.key_motion)
+        kept = {order[k]: kept[order[k]] for k in keys}
     first = next(iter(kept.values()))
     csize = image_size(first.color)
     dsize = image_size(first.depth) if first.depth.suffix.lower() != ".npy" else _npy_size(first)
@@ -767,7 +772,7 @@ def read_scene(
         raise SceneError(f"{root}: not a folder")
     if kind == "scannet":
         if depth_scale is not None:
-            cfg = ReadConfig(cfg.frame_step, cfg.size, depth_scale, cfg.max_depth, cfg.ply)
+            cfg = replace(cfg, depth_scale=depth_scale)
         scene = read_scannet(root, cfg, intrinsics=intrinsics, allow_missing_cloud=True)
         cloud_path = point_cloud_or_none(root, root.name, cfg.ply)
     else:

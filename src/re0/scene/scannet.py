@@ -50,6 +50,12 @@ class ReadConfig:
     """Point cloud file inside the scene folder; None picks ``<scene>_vh_clean_2.ply``
     or the one ``.ply`` present."""
 
+    key_motion: tuple[float, float] | None = None
+    """Key frames by camera motion, independent of the capture rate: after the frame
+    step, a frame is kept only when the camera has moved at least this many metres or
+    turned this many degrees since the last kept frame (e.g. ``(0.1, 8)`` with
+    ``frame_step=1``). None = every ``frame_step``-th frame."""
+
 
 def parse_size(text: str) -> tuple[int, int]:
     """Parse ``"HxW"`` (e.g. ``"240x320"``) into ``(H, W)``."""
@@ -293,6 +299,37 @@ def pose_problem(pose: np.ndarray) -> str | None:
     return None
 
 
+def select_keyframes(poses: np.ndarray, key_motion: tuple[float, float] | None) -> np.ndarray:
+    """Indices of the key frames among camera-to-world ``poses`` (F, 4, 4), in order: the
+    first frame, then each frame that moved ``key_motion[0]`` metres or turned
+    ``key_motion[1]`` degrees from the last kept one. All frames when ``key_motion`` is None.
+
+    The choice is sequential (each depends on the last kept frame), so it loops over
+    frames; the motion to every frame is computed at once per kept frame.
+    """
+    n = len(poses)
+    if key_motion is None or n == 0:
+        return np.arange(n)
+    move, turn = key_motion
+    cos_turn = np.cos(np.radians(turn))
+    t = poses[:, :3, 3]
+    r = poses[:, :3, :3]
+    kept = [0]
+    while True:
+        last = kept[-1]
+        rest = np.arange(last + 1, n)
+        if rest.size == 0:
+            break
+        dist = np.linalg.norm(t[rest] - t[last], axis=1)
+        # cos of the relative rotation angle: (trace(R_last^T R_i) - 1) / 2.
+        cos = (np.einsum("ij,kij->k", r[last], r[rest]) - 1.0) / 2.0
+        far = np.flatnonzero((dist >= move) | (cos <= cos_turn))
+        if far.size == 0:
+            break
+        kept.append(int(rest[far[0]]))
+    return np.asarray(kept)
+
+
 def warn_skipped(root: Path, skipped: dict[int, str], total: int, stacklevel: int = 3) -> None:
     """One warning counting the frames dropped while listing (nothing if none were)."""
     if skipped:
@@ -369,6 +406,9 @@ def read_scannet(
         reasons = "; ".join(list(skipped.values())[:3])
         raise SceneError(f"{root}: no usable frames ({reasons})")
     warn_skipped(root, skipped, len(ids))
+    if cfg.key_motion is not None:
+        keys = select_keyframes(np.stack([pose_cache[f] for f in kept]), cfg.key_motion)
+        kept = [kept[k] for k in keys]
 
     cw, ch = image_size(colors[kept[0]])
     dw, dh = image_size(depths[kept[0]])
