@@ -467,3 +467,26 @@ def test_real_scannet_scene_without_cloud_is_fused(tmp_path: Path) -> None:
     near = dist < 0.02
     diff = np.abs(sc.colors[near].astype(int) - ref_colors[idx[near]].astype(int))
     assert np.median(diff) < 20
+
+
+def test_key_motion_applies_in_every_reader(
+    synth: SynthScene, scannet_dir: Path, tmp_path: Path
+) -> None:
+    from dataclasses import replace
+
+    from re0.scene.scannet import select_keyframes
+
+    roots = [scannet_dir, write_7scenes(tmp_path / "chess", synth, seqs=1)]
+    for root in roots:
+        full = read_scene(root, CFG)
+        poses = np.stack([full.load_frame(f).pose for f in full.frame_ids])
+        # Moves no camera makes: only the first frame is a key frame.
+        assert read_scene(root, replace(CFG, key_motion=(100.0, 179.0))).frame_ids == [
+            full.frame_ids[0]
+        ]
+        # Tiny thresholds keep every frame; in between, what select_keyframes picks.
+        assert read_scene(root, replace(CFG, key_motion=(1e-6, 1e-6))).frame_ids == full.frame_ids
+        step = float(np.median(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)))
+        km = (1.5 * step, 179.0)
+        want = [full.frame_ids[k] for k in select_keyframes(poses, km)]
+        assert read_scene(root, replace(CFG, key_motion=km)).frame_ids == want
