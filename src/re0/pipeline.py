@@ -313,11 +313,11 @@ def segment(
 
     t0 = time.perf_counter()
     cameras = np.array([o.camera for o in observations if o.camera is not None]).reshape(-1, 3)
-    merged, n_detached = detach_from_planes(points, merged, cameras, cfg.planes)
+    detached, n_detached = detach_from_planes(points, merged, cameras, cfg.planes)
     seconds["planes"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    kept = filter_small(merged, cfg.filter.min_points)
+    kept = filter_small(detached, cfg.filter.min_points)
     kept, n_leftover = cluster_leftovers(
         points, kept, cfg.filter.leftover_radius, cfg.filter.leftover_min_points
     )
