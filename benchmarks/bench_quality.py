@@ -10,11 +10,11 @@ system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with re
 views and approximate ground truth). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nosize`` (no
-size prior on the scores), ``re0-noplanes`` (no planar-instance cleanup), ``re0-noleft`` (no
-leftover instances), ``re0-nomerge``; ``--set stage.field=value`` overrides a config
-field in every re0 variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of
-the ``sam`` masks for every variant); ``sam`` masks come
-from the on-disk mask cache after the first run, so a rerun costs seconds.
+size prior on the scores), ``re0-noplanes`` (no planar-instance cleanup),
+``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
+variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for
+every variant); ``sam`` masks come from the on-disk mask cache after the first run, so
+a rerun costs seconds.
 
 Columns: ``inst`` predicted instances; ``objs`` evaluated GT objects (walls and floor
 out); ``medIoU`` the median over objects of the best IoU with any prediction; ``split``
@@ -60,7 +60,6 @@ VARIANTS = {
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
     "re0-noplanes": ("re0", {"planes.enabled": False}),
-    "re0-noleft": ("re0", {"filter.leftover_min_points": 0}),
 }
 
 

@@ -1,11 +1,10 @@
-"""Planar-instance cleanup, leftover pieces and the benchmark's diagnostics."""
+"""Planar-instance cleanup and the benchmark's diagnostics."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from re0.evaluate.diagnostics import diagnose
-from re0.lift.filter import cluster_leftovers
 from re0.lift.planes import PlaneConfig, detach_from_planes, fit_plane
 
 
@@ -77,16 +76,6 @@ def test_non_planar_instances_are_left_alone() -> None:
     box_only = np.where(truth == 3, 5, 0).astype(np.int32)
     out, new = detach_from_planes(pts, box_only, CAMERAS, PlaneConfig(min_points=100))
     assert new == 0 and np.array_equal(out, box_only)
-
-
-def test_leftover_pieces_become_instances() -> None:
-    pts, _, truth = _room()
-    labels = np.where(truth == 3, 0, truth).astype(np.int32)  # the box never masked
-    out, new = cluster_leftovers(pts, labels, 0.04, 200)
-    assert new == 1
-    assert len(np.unique(out[truth == 3])) == 1 and out[truth == 3][0] == 3
-    off, none = cluster_leftovers(pts, labels, 0.04, 0)
-    assert none == 0 and np.array_equal(off, labels)
 
 
 def test_diagnostics_count_splits_and_merges() -> None:

@@ -16,14 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from re0.lift.align import AlignConfig, align
-from re0.lift.filter import (
-    FilterConfig,
-    cluster_leftovers,
-    fill_unassigned,
-    filter_small,
-    relabel,
-    size_prior,
-)
+from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel, size_prior
 from re0.lift.merge import (
     FrameObservation,
     MergeConfig,
@@ -99,7 +92,6 @@ class SegmentConfig:
             self.align.passes = 1
             self.filter.fill_radius = 0.0
             self.filter.size_scale = 0.0
-            self.filter.leftover_min_points = 0
             self.superpoints.enabled = False
             self.hygiene.split_depth_edges = False
             self.planes.enabled = False
@@ -318,9 +310,6 @@ def segment(
 
     t0 = time.perf_counter()
     kept = filter_small(detached, cfg.filter.min_points)
-    kept, n_leftover = cluster_leftovers(
-        points, kept, cfg.filter.leftover_radius, cfg.filter.leftover_min_points
-    )
     kept = fill_unassigned(points, kept, cfg.filter.fill_radius)
     if segments is not None and cfg.superpoints.after_fill:
         kept = smooth_labels(kept, segments, cfg.superpoints)
@@ -342,7 +331,6 @@ def segment(
         "instances": int(scores.size),
         "merge_iterations": iters,
         "instances_detached": n_detached,
-        "instances_leftover": n_leftover,
         "points_unassigned": int((point_instance == 0).sum()),
         "vote_entries": votes.n_entries,
     }

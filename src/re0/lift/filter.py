@@ -25,15 +25,6 @@ class FilterConfig:
     (about 0.63 at this many points, 0.14 at 300). Points, so it depends on the cloud's
     density (ScanNet meshes: about 1 cm). 0 = off (the paper's score)."""
 
-    leftover_min_points: int = 0
-    """re0: unlabelled points that form a 3D connected piece of at least this many points
-    (a dark chair that no frame masked) become an instance of their own before the fill,
-    instead of being filled from the floor around them. Their score comes from the frames
-    like any other (low: no mask held them), so they rank last. 0 = off (the paper)."""
-
-    leftover_radius: float = 0.04
-    """Unlabelled points closer than this (m) belong to one leftover piece."""
-
 
 def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
     """Set labels of instances with fewer than ``min_points`` points to 0. (N,) int32."""
@@ -100,22 +91,6 @@ def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np
     miss = np.flatnonzero(~has)
     out[miss[found]] = labels[src[idx[found]]]
     return out
-
-
-def cluster_leftovers(
-    points: np.ndarray, labels: np.ndarray, radius: float, min_points: int
-) -> tuple[np.ndarray, int]:
-    """Connected pieces of unlabelled points with at least ``min_points`` points become
-    new instances (ids above the input's maximum). Returns (labels, new instances)."""
-    from re0.lift.planes import number_pieces, radius_components
-
-    out = labels.astype(np.int32, copy=True)
-    free = np.flatnonzero(out == 0)
-    if min_points <= 0 or free.size < min_points:
-        return out, 0
-    comp = radius_components(points[free], radius)
-    out[free], new = number_pieces(comp, min_points, int(out.max(initial=0)) + 1)
-    return out, new
 
 
 def size_prior(scores: np.ndarray, n_points: np.ndarray, scale: float) -> np.ndarray:

@@ -110,15 +110,6 @@ class SamConfig:
     max_mask_frac : float
         Mask tokens larger than this fraction of the frame are rejected (whole-image
         masks, "wall plus everything on it"); the point falls back to a finer token.
-    whole_iou_thresh, whole_stability_thresh : float
-        A second, looser acceptance test for the largest multimask token only (SAM's
-        "whole object" output). On real chairs that token covers seat, back and base
-        (IoU 0.6-0.9 with the object) but its stability is often 0.4-0.8, below
-        ``stability_score_thresh``, so the point used to fall back to a part. ``1.01``
-        = off. See ``docs/masks.md``.
-    whole_max_frac : float
-        ...and only when the whole token covers at most this fraction of the frame (a
-        looser token over a large share of the frame is "chair plus floor").
     threads : int
         ONNX Runtime intra-op threads (2 = both cores here).
     """
@@ -140,9 +131,6 @@ class SamConfig:
     min_region_frac: float = 0.001
     min_mask_frac: float = 0.002
     max_mask_frac: float = 0.8
-    whole_iou_thresh: float = 1.01
-    whole_stability_thresh: float = 1.01
-    whole_max_frac: float = 0.15
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -647,8 +635,6 @@ class SamProvider:
         frac = (valid > cfg.mask_threshold).mean(axis=(-2, -1))
         ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
         ok &= frac <= cfg.max_mask_frac
-        whole = (iou[:, 3] >= cfg.whole_iou_thresh) & (stab[:, 2] >= cfg.whole_stability_thresh)
-        ok[:, 2] |= whole & (frac[:, 2] <= cfg.whole_max_frac)
         if cfg.granularity == "largest":
             # Last passing token = largest granularity.
             rank = np.where(ok, np.arange(1, 4)[None, :], 0)
