@@ -123,3 +123,43 @@ def test_no_cache_forces_compute(tmp_path: Path) -> None:
     forced(f)
     forced(f)
     assert prov.calls == 2
+
+
+class MatesProvider(CountingProvider):
+    """Like ``sam``'s tiling: a frame's labels depend on the frames computed with it."""
+
+    frames_per_encoder = 3
+    batch_dependent = True
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        return self.predict_batch([frame])[0]
+
+    def predict_batch(self, frames: list[Frame]) -> list[np.ndarray]:
+        self.batch_calls += 1
+        self.calls += len(frames)
+        mates = sum(int(f.color[0, 0, 0]) for f in frames)
+        return [(f.color[..., 0] // 64).astype(np.int32) + mates for f in frames]
+
+
+def test_batch_dependent_masks_do_not_depend_on_cache_history(tmp_path: Path) -> None:
+    frames = [make_frame(i, seed=i) for i in range(7)]
+    fresh = (
+        MatesProvider().predict_batch(frames[0:3])
+        + MatesProvider().predict_batch(frames[3:6])
+        + MatesProvider().predict_batch(frames[6:7])
+    )
+    # History: one frame cached alone, then a run over every other frame.
+    prov = MatesProvider()
+    cached = CachedProvider(prov, tmp_path)
+    cached(frames[4])
+    cached.predict_batch(frames[::2])
+    # The full run gives exactly what a fresh run gives, chunk by chunk.
+    out = cached.predict_batch(frames)
+    for a, b in zip(out, fresh, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # ...and a rerun is all hits.
+    calls = prov.calls
+    again = cached.predict_batch(frames)
+    assert prov.calls == calls and cached.hits >= len(frames)
+    for a, b in zip(again, fresh, strict=True):
+        np.testing.assert_array_equal(a, b)

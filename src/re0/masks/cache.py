@@ -149,15 +149,27 @@ class CachedProvider:
         """Passthrough of the wrapped provider's natural batch size (1 if it has none)."""
         return int(getattr(self.provider, "frames_per_encoder", 1))
 
-    def entry_path(self, frame: Frame) -> Path:
-        """Where the frame's label image is cached."""
+    @property
+    def batch_dependent(self) -> bool:
+        """The wrapped provider's masks of a frame depend on the frames computed with it
+        (``sam`` tiles several frames into one encoder input, and the encoder sees across
+        tile borders)."""
+        return bool(getattr(self.provider, "batch_dependent", False))
+
+    def entry_path(self, frame: Frame, batch: Sequence[Frame] | None = None) -> Path:
+        """Where the frame's label image is cached. For a batch-dependent provider the
+        entry also names the batch the frame was computed in (``[frame]`` when None), so
+        a cache hit always returns what a fresh run of the same frame selection would."""
         d = frame_digest(frame)
+        if self.batch_dependent:
+            mates = "|".join(frame_digest(f) for f in (batch or [frame]))
+            d = hashlib.sha256(f"{d}@{mates}".encode()).hexdigest()
         return self._dir / d[:2] / f"{d}.png"
 
-    def _load(self, frame: Frame) -> np.ndarray | None:
+    def _load(self, frame: Frame, batch: Sequence[Frame] | None = None) -> np.ndarray | None:
         if not self.enabled:
             return None
-        path = self.entry_path(frame)
+        path = self.entry_path(frame, batch)
         if not path.is_file():
             return None
         try:
@@ -168,8 +180,10 @@ class CachedProvider:
             return None
         return labels
 
-    def _store(self, frame: Frame, labels: np.ndarray) -> None:
-        write_label_png(self.entry_path(frame), labels)
+    def _store(
+        self, frame: Frame, labels: np.ndarray, batch: Sequence[Frame] | None = None
+    ) -> None:
+        write_label_png(self.entry_path(frame, batch), labels)
 
     def __call__(self, frame: Frame) -> np.ndarray:
         """Cached label image of one frame."""
@@ -186,8 +200,17 @@ class CachedProvider:
         """Cached label images of several frames; only the misses are computed.
 
         Misses go to the provider's ``predict_batch`` in one call when it has one (so
-        ``sam`` still tiles them into shared encoder runs), else frame by frame.
+        ``sam`` still tiles them into shared encoder runs), else frame by frame. For a
+        batch-dependent provider the frames are taken in chunks of its natural batch
+        size, and a chunk with any miss is computed whole: the masks then never depend
+        on what the cache happened to hold.
         """
+        if self.batch_dependent:
+            size = max(1, self.frames_per_encoder)
+            out_b: list[np.ndarray] = []
+            for start in range(0, len(frames), size):
+                out_b.extend(self._chunk(list(frames[start : start + size])))
+            return out_b
         out: list[np.ndarray | None] = [self._load(f) for f in frames]
         miss = [i for i, o in enumerate(out) if o is None]
         self.hits += len(frames) - len(miss)
@@ -201,3 +224,17 @@ class CachedProvider:
                 self._store(frames[i], lab)
                 out[i] = lab
         return [o for o in out if o is not None]
+
+    def _chunk(self, chunk: list[Frame]) -> list[np.ndarray]:
+        """One encoder batch of a batch-dependent provider: all hits, or computed whole."""
+        got = [self._load(f, chunk) for f in chunk]
+        if all(g is not None for g in got):
+            self.hits += len(chunk)
+            return [g for g in got if g is not None]
+        self.misses += len(chunk)
+        compute: Any = getattr(self.provider, "predict_batch", None)
+        results = compute(chunk) if callable(compute) else [self.provider(f) for f in chunk]
+        labels = [np.asarray(lab, dtype=np.int32) for lab in results]
+        for f, lab in zip(chunk, labels, strict=True):
+            self._store(f, lab, chunk)
+        return labels

@@ -536,6 +536,13 @@ class SamProvider:
         """How many frames share one encoder run (the natural batch size)."""
         return len(self.origins)
 
+    @property
+    def batch_dependent(self) -> bool:
+        """Whether a frame's masks depend on the frames tiled with it: the encoder sees
+        across tile borders (measured on a synthetic frame: 15-30 % of its masks change
+        noticeably with other batch-mates), so the mask cache keys entries by batch."""
+        return self.frames_per_encoder > 1
+
     def cache_key(self) -> str:
         """Model hash + every config field except the file paths (their hash covers them)."""
         cfg = asdict(self.config)
