@@ -71,6 +71,13 @@ def test_box_is_cut_off_the_floor_and_the_table_keeps_its_leg() -> None:
     assert none == 0 and np.array_equal(same, glued)
 
 
+def test_collinear_instance_is_not_a_plane() -> None:
+    line = np.c_[np.linspace(0, 3, 3000), np.zeros(3000), np.zeros(3000)].astype(np.float32)
+    labels = np.ones(3000, np.int32)
+    out, new = detach_from_planes(line, labels, CAMERAS, PlaneConfig())
+    assert new == 0 and np.array_equal(out, labels)
+
+
 def test_non_planar_instances_are_left_alone() -> None:
     pts, _, truth = _room()
     box_only = np.where(truth == 3, 5, 0).astype(np.int32)

@@ -77,6 +77,8 @@ def fit_plane(
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(nrm, axis=1)
     ok = length > 1e-9
+    if not ok.any():  # every sample collinear: no plane to speak of
+        return np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(len(pts), dtype=bool)
     nrm = nrm[ok] / length[ok, None]
     off = np.einsum("kd,kd->k", nrm, tri[ok, 0])
     # All hypotheses scored at once on the subsample: (S, K) distances.
