@@ -78,6 +78,16 @@ def test_smoothing_takes_clear_majorities_only() -> None:
     assert (out[30:40] == 8).all()
 
 
+def test_well_voted_points_keep_their_label() -> None:
+    seg = np.zeros(10, np.int64)
+    labels = np.array([5, 5, 5, 5, 5, 5, 5, 9, 9, 0], np.int32)
+    votes = np.array([1, 1, 1, 1, 1, 1, 1, 4, 2, 0], np.int32)
+    out = smooth_labels(labels, seg, SuperpointConfig(keep_votes=3), votes)
+    # The 9 that four frames agreed on stays; the one seen twice and the hole follow 5.
+    assert list(out) == [5, 5, 5, 5, 5, 5, 5, 9, 5, 5]
+    assert list(smooth_labels(labels, seg, SuperpointConfig(), votes)) == [5] * 10
+
+
 def test_smoothing_without_labels_and_empty_clouds() -> None:
     cfg = SuperpointConfig()
     assert (smooth_labels(np.zeros(5, np.int32), np.zeros(5, np.int64), cfg) == 0).all()

@@ -164,6 +164,14 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         + doc(SuperpointConfig, "enabled"),
     )
     g.add_argument(
+        "--keep-votes",
+        type=int,
+        default=SuperpointConfig.keep_votes,
+        metavar="N",
+        help=doc(SuperpointConfig, "keep_votes")
+        + " Worth it with good masks and dense frames (docs/quality.md).",
+    )
+    g.add_argument(
         "--no-planes",
         action="store_true",
         help="no planar-instance cleanup (re0; --method paper implies it): "
@@ -225,7 +233,9 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.hygiene = HygieneConfig(split_depth_edges=not getattr(args, "no_mask_split", False))
     cfg.planes = PlaneConfig(enabled=not getattr(args, "no_planes", False))
     cfg.superpoints = SuperpointConfig(
-        enabled=not args.no_superpoints, cache=not getattr(args, "no_cache", False)
+        enabled=not args.no_superpoints,
+        cache=not getattr(args, "no_cache", False),
+        keep_votes=getattr(args, "keep_votes", 0),
     )
     # getattr: namespaces built by older batch fingerprints or by hand lack these.
     cfg.embedder = getattr(args, "embedder", None) or cfg.embedder

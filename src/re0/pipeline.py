@@ -295,7 +295,7 @@ def segment(
     if segments is not None and cfg.superpoints.before_merge:
         # Bleeding mask borders and holes are small next to the surface patch a point
         # lies on: let each patch's clear majority decide before instances are compared.
-        before = smooth_labels(before, segments, cfg.superpoints)
+        before = smooth_labels(before, segments, cfg.superpoints, votes.best)
     seconds["superpoints"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -312,7 +312,7 @@ def segment(
     kept = filter_small(detached, cfg.filter.min_points)
     kept = fill_unassigned(points, kept, cfg.filter.fill_radius)
     if segments is not None and cfg.superpoints.after_fill:
-        kept = smooth_labels(kept, segments, cfg.superpoints)
+        kept = smooth_labels(kept, segments, cfg.superpoints, votes.best)
     tab = frame_table(kept, observations)
     raw_scores = instance_scores(tab, cfg.merge.k_proj)
     raw_scores = size_prior(raw_scores, tab.n_points, cfg.filter.size_scale)

@@ -62,6 +62,11 @@ class SuperpointConfig:
     """RGB distance in [0, 1] units (Euclidean over the three channels): neighbours whose
     colours differ more are not joined (a picture on a wall, a rug on the floor)."""
 
+    keep_votes: int = 0
+    """Points whose label won at least this many votes (frames that showed them on one
+    consistent mask) keep it: smoothing then only decides for thinly observed points.
+    0 = every point of a clear superpoint takes its majority."""
+
     min_majority: float = 0.6
     """A superpoint takes a label only when at least this fraction of its labelled points
     carry it; mixed patches (an under-segmented border) keep their per-point labels."""
@@ -151,7 +156,12 @@ def superpoints(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig
     return comp
 
 
-def smooth_labels(labels: np.ndarray, segments: np.ndarray, config: SuperpointConfig) -> np.ndarray:
+def smooth_labels(
+    labels: np.ndarray,
+    segments: np.ndarray,
+    config: SuperpointConfig,
+    votes: np.ndarray | None = None,
+) -> np.ndarray:
     """Points of a superpoint take its majority label where that majority is clear.
 
     Parameters
@@ -160,6 +170,8 @@ def smooth_labels(labels: np.ndarray, segments: np.ndarray, config: SuperpointCo
     segments : (N,) int superpoint ids
     config : SuperpointConfig
         ``min_majority`` and ``min_labelled`` decide which superpoints are rewritten.
+    votes : (N,) int, optional
+        Votes each point's label won (``VoteTable.best``), for ``keep_votes``.
 
     Returns
     -------
@@ -186,6 +198,8 @@ def smooth_labels(labels: np.ndarray, segments: np.ndarray, config: SuperpointCo
     seg_frac[seg_ids] = seg_count / labelled[seg_ids]
     clear = seg_frac >= config.min_majority
     relabel_labelled = clear[segments] & has
+    if votes is not None and config.keep_votes > 0:
+        relabel_labelled &= votes < config.keep_votes
     relabel_empty = (clear & (labelled >= config.min_labelled * size))[segments] & ~has
     target = relabel_labelled | relabel_empty
     out[target] = seg_label[segments[target]]
