@@ -32,8 +32,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 WORK = Path(tempfile.gettempdir()) / "re0_bench"
@@ -111,7 +109,6 @@ def run(
         "AP50": ev["AP50"],
         "AP25": ev["AP25"],
         "instances": res.n_instances,
-        "unassigned": float(np.mean(res.point_instance == 0)),
         "seconds_3d": sum(
             res.seconds.get(k, 0.0)
             for k in ("project", "align", "superpoints", "merge", "planes", "filter")

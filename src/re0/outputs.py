@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from re0.lift.filter import instance_groups
 from re0.scene.ply import write_ply
 from re0.scene.types import SceneError
 
@@ -163,14 +164,6 @@ def instance_names(labels: np.ndarray, summary: dict[str, Any] | None = None) ->
 
     names = dict(SCANNET200_CLASSES)
     return [names.get(int(v), "") if v > 0 else "" for v in np.asarray(labels).tolist()]
-
-
-def instance_groups(point_instance: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Point indices grouped by instance in one sort: instance ``i`` (1..k) owns
-    ``order[bounds[i - 1]:bounds[i]]``."""
-    order = np.argsort(point_instance, kind="stable")
-    bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
-    return order, bounds
 
 
 def topdown_marks(

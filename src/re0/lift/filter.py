@@ -36,6 +36,14 @@ def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
     return out
 
 
+def instance_groups(point_instance: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Point indices grouped by instance in one sort: instance ``i`` (1..k) owns
+    ``order[bounds[i - 1]:bounds[i]]``."""
+    order = np.argsort(point_instance, kind="stable")
+    bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
+    return order, bounds
+
+
 def relabel(
     labels: np.ndarray, order_key: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -128,25 +128,20 @@ class InstanceFrameTable:
 
 
 def group_max(
-    key: np.ndarray, value: np.ndarray, count: np.ndarray
+    key: np.ndarray, value: np.ndarray, count: np.ndarray, presorted: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per unique ``key``: (key, value of the largest count, that count); ties: smaller value."""
+    """Per unique ``key``, in key order: (key, value of the largest count, that count);
+    ties: smaller value.
+
+    ``presorted``: ``key`` is already sorted and ``value`` ascending within a key (the
+    output of ``np.unique`` on ``key * span + value``, as the merge's frame table has it),
+    so no sort is needed and the pass is linear.
+    """
     if key.size == 0:  # no instance in any frame (everything filtered away)
         return key, value, count
-    order = np.lexsort((-value, count, key))
-    k = key[order]
-    last = np.r_[k[1:] != k[:-1], True]
-    sel = order[last]
-    return key[sel], value[sel], count[sel]
-
-
-def _sorted_group_max(
-    key: np.ndarray, value: np.ndarray, count: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`group_max` for ``key`` sorted and ``value`` ascending within a key (the
-    output of ``np.unique`` on ``key * span + value``): linear, no sort."""
-    if key.size == 0:
-        return key, value, count
+    if not presorted:
+        order = np.lexsort((value, key))
+        key, value, count = key[order], value[order], count[order]
     start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     seg = np.repeat(np.arange(start.size), np.diff(np.r_[start, key.size]))
     top = np.maximum.reduceat(count, start)
@@ -210,7 +205,7 @@ def _table(
     # (frame, root, mask) counts, then the best mask per (frame, root).
     fr = t.f * n_r + root[t.i]
     ckey, cnt = _sum_by(fr * span_j + t.j, t.c)
-    gkey, gmask, gcount = _sorted_group_max(ckey // span_j, ckey % span_j, cnt)
+    gkey, gmask, gcount = group_max(ckey // span_j, ckey % span_j, cnt, presorted=True)
     best_mask = np.zeros(len(vkey), np.int64)
     best_count = np.zeros(len(vkey), np.int64)
     pos = np.searchsorted(vkey, gkey)

@@ -20,6 +20,8 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from re0.lift.filter import instance_groups
+
 
 @dataclass
 class PlaneConfig:
@@ -155,15 +157,15 @@ def detach_from_planes(
         return out, 0
     eye = cameras.mean(axis=0)
     rng = np.random.default_rng(cfg.seed)
-    next_id = int(out.max()) + 1
-    order = np.argsort(out, kind="stable")
-    ids, starts, counts = np.unique(out[order], return_index=True, return_counts=True)
+    top = int(out.max())
+    next_id = top + 1  # detached pieces are numbered from here
+    order, bounds = instance_groups(out, top)
     new = 0
     # A loop over instances (tens), each step vectorised over its points.
-    for inst, s, c in zip(ids, starts, counts, strict=True):
-        if inst == 0 or c < cfg.min_points:
+    for inst in range(1, top + 1):
+        idx = order[bounds[inst - 1] : bounds[inst]]
+        if idx.size < cfg.min_points:
             continue
-        idx = order[s : s + c]
         pts = points[idx].astype(np.float64)
         n, d, inl = fit_plane(pts, cfg, rng)
         if inl.mean() < cfg.min_inlier_frac or _extent(pts[inl], n) < cfg.min_extent:

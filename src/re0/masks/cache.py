@@ -161,15 +161,20 @@ class CachedProvider:
         entry also names the batch the frame was computed in (``[frame]`` when None), so
         a cache hit always returns what a fresh run of the same frame selection would."""
         d = frame_digest(frame)
-        if self.batch_dependent:
-            mates = "|".join(frame_digest(f) for f in (batch or [frame]))
-            d = hashlib.sha256(f"{d}@{mates}".encode()).hexdigest()
-        return self._dir / d[:2] / f"{d}.png"
+        mates = [frame_digest(f) for f in batch] if batch is not None else [d]
+        return self._path(d, mates)
 
-    def _load(self, frame: Frame, batch: Sequence[Frame] | None = None) -> np.ndarray | None:
+    def _path(self, digest: str, mates: Sequence[str]) -> Path:
+        """Entry for a frame digest; ``mates``: the digests of its batch (used only when
+        the provider is batch-dependent)."""
+        if self.batch_dependent:
+            digest = hashlib.sha256(f"{digest}@{'|'.join(mates)}".encode()).hexdigest()
+        return self._dir / digest[:2] / f"{digest}.png"
+
+    def _load(self, frame: Frame, path: Path | None = None) -> np.ndarray | None:
         if not self.enabled:
             return None
-        path = self.entry_path(frame, batch)
+        path = path or self.entry_path(frame)
         if not path.is_file():
             return None
         try:
@@ -180,10 +185,8 @@ class CachedProvider:
             return None
         return labels
 
-    def _store(
-        self, frame: Frame, labels: np.ndarray, batch: Sequence[Frame] | None = None
-    ) -> None:
-        write_label_png(self.entry_path(frame, batch), labels)
+    def _store(self, frame: Frame, labels: np.ndarray, path: Path | None = None) -> None:
+        write_label_png(path or self.entry_path(frame), labels)
 
     def __call__(self, frame: Frame) -> np.ndarray:
         """Cached label image of one frame."""
@@ -227,7 +230,9 @@ class CachedProvider:
 
     def _chunk(self, chunk: list[Frame]) -> list[np.ndarray]:
         """One encoder batch of a batch-dependent provider: all hits, or computed whole."""
-        got = [self._load(f, chunk) for f in chunk]
+        digests = [frame_digest(f) for f in chunk]  # hashed once, not once per batch-mate
+        paths = [self._path(d, digests) for d in digests]
+        got = [self._load(f, p) for f, p in zip(chunk, paths, strict=True)]
         if all(g is not None for g in got):
             self.hits += len(chunk)
             return [g for g in got if g is not None]
@@ -235,6 +240,6 @@ class CachedProvider:
         compute: Any = getattr(self.provider, "predict_batch", None)
         results = compute(chunk) if callable(compute) else [self.provider(f) for f in chunk]
         labels = [np.asarray(lab, dtype=np.int32) for lab in results]
-        for f, lab in zip(chunk, labels, strict=True):
-            self._store(f, lab, chunk)
+        for f, lab, p in zip(chunk, labels, paths, strict=True):
+            self._store(f, lab, p)
         return labels

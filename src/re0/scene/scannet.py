@@ -304,8 +304,9 @@ def select_keyframes(poses: np.ndarray, key_motion: tuple[float, float] | None) 
     first frame, then each frame that moved ``key_motion[0]`` metres or turned
     ``key_motion[1]`` degrees from the last kept one. All frames when ``key_motion`` is None.
 
-    The choice is sequential (each depends on the last kept frame), so it loops over
-    frames; the motion to every frame is computed at once per kept frame.
+    The choice is sequential (each depends on the last kept frame), so it loops over kept
+    frames; the next one is searched in a window ahead that doubles until it is found, so
+    the work follows the frames scanned, not (kept x all) frames.
     """
     n = len(poses)
     if key_motion is None or n == 0:
@@ -315,18 +316,19 @@ def select_keyframes(poses: np.ndarray, key_motion: tuple[float, float] | None) 
     t = poses[:, :3, 3]
     r = poses[:, :3, :3]
     kept = [0]
-    while True:
+    lo, width = 1, 16
+    while lo < n:
         last = kept[-1]
-        rest = np.arange(last + 1, n)
-        if rest.size == 0:
-            break
+        rest = np.arange(lo, min(n, lo + width))
         dist = np.linalg.norm(t[rest] - t[last], axis=1)
         # cos of the relative rotation angle: (trace(R_last^T R_i) - 1) / 2.
         cos = (np.einsum("ij,kij->k", r[last], r[rest]) - 1.0) / 2.0
         far = np.flatnonzero((dist >= move) | (cos <= cos_turn))
-        if far.size == 0:
-            break
-        kept.append(int(rest[far[0]]))
+        if far.size:
+            kept.append(int(rest[far[0]]))
+            lo, width = kept[-1] + 1, 16
+        else:
+            lo, width = int(rest[-1]) + 1, width * 2
     return np.asarray(kept)
 
 
