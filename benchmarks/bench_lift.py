@@ -62,7 +62,9 @@ def run_one(
     res = segment(sc, make_provider(masks, sc), cfg, progress=False)
     total = time.perf_counter() - t0
     s = res.seconds
-    lift = sum(s.get(k, 0.0) for k in ("project", "align", "superpoints", "merge", "planes"))
+    lift = sum(
+        s.get(k, 0.0) for k in ("project", "align", "superpoints", "merge", "planes", "unions")
+    )
     return {
         "frames": len(sc.frame_ids),
         "points": sc.n_points,

@@ -11,16 +11,17 @@ views and approximate ground truth). Every scene runs each variant on the same m
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nosize`` (no
 size prior on the scores), ``re0-noplanes`` (no planar-instance cleanup),
+``re0-nounions`` (no union proposals),
 ``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
 variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for
 every variant); ``sam`` masks come from the on-disk mask cache after the first run, so
 a rerun costs seconds.
 
-Columns: ``inst`` predicted instances; ``objs`` evaluated GT objects (walls and floor
-out); ``medIoU`` the median over objects of the best IoU with any prediction; ``split``
-objects that two or more predictions each hold >= 20 % of (under-merged); ``merged``
-objects sharing a prediction that holds >= 20 % of another object too (over-merged);
-``unasg`` share of the objects' points no instance holds.
+Columns: ``inst`` predicted instances (``+uni`` union proposals beside them); ``objs``
+evaluated GT objects (walls and floor out); ``medIoU`` the median over objects of the
+best IoU with any instance; ``split`` objects that two or more instances each hold
+>= 20 % of (under-merged); ``merged`` objects sharing an instance that holds >= 20 % of
+another object too (over-merged); ``unasg`` share of the objects' points no instance holds.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ VARIANTS = {
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
     "re0-noplanes": ("re0", {"planes.enabled": False}),
+    "re0-nounions": ("re0", {"unions.enabled": False}),
 }
 
 
@@ -71,9 +73,10 @@ def run(
 ) -> dict[str, float]:
     from re0.evaluate.diagnostics import diagnose
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
+    from re0.lift.unions import union_masks
     from re0.masks.cache import CachedProvider
     from re0.masks.providers import make_provider
-    from re0.pipeline import SegmentConfig, segment
+    from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
     from re0.scene.scannet import ReadConfig, read_scannet
 
     method, fields = VARIANTS[variant]
@@ -97,6 +100,8 @@ def run(
     secs = time.perf_counter() - t0
     gt = read_gt(scene / "gt" / f"{sc.name}.txt")
     preds = [(res.point_instance == k + 1, 0, float(res.scores[k])) for k in range(res.n_instances)]
+    unions = union_masks(res.point_instance, res.unions)
+    preds += [(u, 0, float(s)) for u, s in zip(unions, res.union_scores, strict=True)]
     ev = evaluate_arrays({sc.name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
     diag = diagnose(gt, res.point_instance)
     return {
@@ -109,10 +114,8 @@ def run(
         "AP50": ev["AP50"],
         "AP25": ev["AP25"],
         "instances": res.n_instances,
-        "seconds_3d": sum(
-            res.seconds.get(k, 0.0)
-            for k in ("project", "align", "superpoints", "merge", "planes", "filter")
-        ),
+        "unions": int(res.unions.shape[0]),
+        "seconds_3d": sum(res.seconds.get(k, 0.0) for k in LIFT_STAGES),
         "seconds": secs,
     }
 
@@ -141,7 +144,7 @@ def main() -> int:
         key_motion = (move, turn)
     head = (
         f"{'scene':<14}{'masks':<14}{'variant':<12}{'AP':>7}{'AP50':>7}{'AP25':>7}"
-        f"{'inst':>6}{'objs':>5}{'medIoU':>7}{'split':>6}{'merged':>7}{'unasg':>6}"
+        f"{'inst':>6}{'+uni':>5}{'objs':>5}{'medIoU':>7}{'split':>6}{'merged':>7}{'unasg':>6}"
         f"{'3D s':>6}{'total s':>8}"
     )
     keys = f", key motion {key_motion}" if key_motion else ""
@@ -158,7 +161,7 @@ def main() -> int:
                 r = run(d, masks, variant, args.frame_step, overrides, key_motion)
                 print(
                     f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
-                    f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['objects']:>5d}"
+                    f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unions']:>5d}{r['objects']:>5d}"
                     f"{r['median_iou']:>7.2f}{r['split']:>6d}{r['merged']:>7d}"
                     f"{r['obj_unassigned']:>6.2f}{r['seconds_3d']:>6.2f}{r['seconds']:>8.1f}",
                     flush=True,

@@ -217,8 +217,14 @@ def test_labels_and_confidences_reach_the_submission(segmented: Path, room: Path
     lines = (segmented / "room1.txt").read_text().splitlines()
     ids = [int(line.split()[1]) for line in lines]
     conf = [float(line.split()[2]) for line in lines]
-    assert ids == z["labels"].tolist()
-    np.testing.assert_allclose(conf, z["scores"], atol=1e-6)
+    assert ids[:k] == z["labels"].tolist()
+    np.testing.assert_allclose(conf[:k], z["scores"], atol=1e-6)
+    # Then the union proposals: ranked from the same confidences, below both parts.
+    pairs = z["unions"]
+    assert len(lines) == k + len(pairs) and all("_u" in line for line in lines[k:])
+    low = np.minimum(z["scores"][pairs[:, 0] - 1], z["scores"][pairs[:, 1] - 1])
+    np.testing.assert_allclose(conf[k:], 0.1 * low, atol=1e-6)
+    assert set(ids[k:]) <= set(z["labels"].tolist())
     summary = json.loads((segmented / "summary.json").read_text())
     assert summary["seconds"]["features"] > 0 and summary["semantics"]["embedder"] == "packaged"
     inst = summary["instances"]

@@ -26,6 +26,7 @@ from re0.lift.merge import MergeConfig
 from re0.lift.planes import PlaneConfig
 from re0.lift.projection import ProjectionConfig
 from re0.lift.superpoints import SuperpointConfig
+from re0.lift.unions import UnionConfig
 from re0.masks.hygiene import HygieneConfig
 from re0.scene.fuse import FuseConfig
 from re0.scene.readers import FORMATS, SourceConfig, parse_intrinsics
@@ -161,7 +162,7 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         "--no-superpoints",
         action="store_true",
         help="no superpoint smoothing (re0; --method paper implies it): "
-        + doc(SuperpointConfig, "enabled"),
+        + doc(SuperpointConfig, "enabled", "on in --method re0"),
     )
     g.add_argument(
         "--keep-votes",
@@ -175,7 +176,13 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         "--no-planes",
         action="store_true",
         help="no planar-instance cleanup (re0; --method paper implies it): "
-        + doc(PlaneConfig, "enabled"),
+        + doc(PlaneConfig, "enabled", "on in --method re0"),
+    )
+    g.add_argument(
+        "--no-unions",
+        action="store_true",
+        help="no union proposals in the submission (re0; --method paper implies it): "
+        + doc(UnionConfig, "enabled", "on in --method re0"),
     )
     g.add_argument(
         "--min-points",
@@ -232,6 +239,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.filter = FilterConfig(min_points=args.min_points)
     cfg.hygiene = HygieneConfig(split_depth_edges=not getattr(args, "no_mask_split", False))
     cfg.planes = PlaneConfig(enabled=not getattr(args, "no_planes", False))
+    cfg.unions = UnionConfig(enabled=not getattr(args, "no_unions", False))
     cfg.superpoints = SuperpointConfig(
         enabled=not args.no_superpoints,
         cache=not getattr(args, "no_cache", False),
@@ -311,6 +319,7 @@ def run_segment(
     scene_dir: Path, out: Path, args: argparse.Namespace, fingerprint: str | None = None
 ) -> dict[str, Any]:
     """Read, segment and write one scene; returns the summary."""
+    from re0.lift.unions import union_scores
     from re0.masks.providers import make_provider
     from re0.outputs import prepare_out_dir, write_segmentation
     from re0.pipeline import segment
@@ -363,6 +372,9 @@ def run_segment(
         summary,
         fused_colors=scene.colors if scene.fused else None,
         export_instances=bool(getattr(args, "export_instances", False)),
+        unions=result.unions,
+        # Ranked like the instances they join: from the submission's confidences.
+        union_scores=union_scores(result.unions, confidence, cfg.unions.score_factor),
     )
     seconds["write"] = time.perf_counter() - t0
     summary["outputs"] = {key: str(p) for key, p in names.items()}
@@ -373,7 +385,8 @@ def cmd_segment(args: argparse.Namespace) -> int:
     summary = run_segment(args.scene, args.out, args)
     c, s = summary["counts"], summary["seconds"]
     print(
-        f"{summary['scene']}: {c['instances']} instances from {c['frames']} frames, "
+        f"{summary['scene']}: {c['instances']} instances (+{c.get('unions', 0)} union "
+        f"proposals) from {c['frames']} frames, "
         f"{c['points']} points ({c['points_unassigned']} unassigned); "
         + ", ".join(f"{k} {v:.2f}s" for k, v in s.items())
     )

@@ -246,6 +246,8 @@ def write_segmentation(
     *,
     fused_colors: np.ndarray | None = None,
     export_instances: bool = False,
+    unions: np.ndarray | None = None,
+    union_scores: np.ndarray | None = None,
 ) -> dict[str, Path]:
     """Write all outputs of one scene atomically.
 
@@ -271,6 +273,12 @@ def write_segmentation(
     export_instances : bool
         Also write ``instances/<scene>_NNN.ply``, the points of each instance in their
         scene colours (``fused_colors``) or, without those, the instance colour.
+    unions : (M, 2) int, optional
+        Union proposals (``re0.lift.unions``): pairs of instance ids whose points
+        together are one more prediction in the submission (``<scene>_uNNN.txt``,
+        labelled with the larger instance's class), and ``unions`` in the npz.
+    union_scores : (M,) float, optional
+        Their confidences (required with ``unions``).
     """
     out = prepare_out_dir(out)
     # Staging folders of a run that was killed: never part of the outputs, so remove.
@@ -278,6 +286,10 @@ def write_segmentation(
         shutil.rmtree(stale, ignore_errors=True)
     k = int(scores.shape[0])
     lab = np.zeros(k, np.int64) if labels is None else np.asarray(labels, np.int64)
+    pairs = np.zeros((0, 2), np.int64) if unions is None else np.asarray(unions, np.int64)
+    u_scores = np.zeros(0) if union_scores is None else np.asarray(union_scores, np.float64)
+    if pairs.shape[0] != u_scores.shape[0]:
+        raise ValueError(f"{pairs.shape[0]} unions but {u_scores.shape[0]} union scores")
     stage = Path(tempfile.mkdtemp(prefix=".re0-stage-", dir=out))
     try:
         names: dict[str, Path] = {}
@@ -286,6 +298,8 @@ def write_segmentation(
             "point_instance": point_instance.astype(np.int32),
             "scores": scores.astype(np.float32),
             "labels": lab.astype(np.int32),
+            "unions": pairs.reshape(-1, 2).astype(np.int32),
+            "union_scores": u_scores.astype(np.float32),
             **arrays,
         }
         _write_bytes(stage / "instances.npz", npz_bytes(payload))
@@ -297,6 +311,13 @@ def write_segmentation(
             fname = f"{scene_name}_{i + 1:03d}.txt"
             _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(point_instance == i + 1))
             lines.append(f"pred_mask/{fname} {int(lab[i])} {float(scores[i]):.6f}\n")
+        sizes = np.bincount(point_instance, minlength=k + 1)
+        for m, ((a, b), u_score) in enumerate(zip(pairs, u_scores, strict=True)):
+            fname = f"{scene_name}_u{m + 1:03d}.txt"
+            mask = (point_instance == a) | (point_instance == b)
+            _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(mask))
+            u_lab = lab[(a if sizes[a] >= sizes[b] else b) - 1]
+            lines.append(f"pred_mask/{fname} {int(u_lab)} {float(u_score):.6f}\n")
         _write_bytes(stage / f"{scene_name}.txt", "".join(lines).encode())
         names["submission"] = out / f"{scene_name}.txt"
         # PLY coloured by instance

@@ -32,6 +32,7 @@ from re0.lift.superpoints import (
     read_segs_json,
     smooth_labels,
 )
+from re0.lift.unions import UnionConfig, union_proposals
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
@@ -41,6 +42,8 @@ from re0.scene.types import Frame, Scene, SceneError
 from re0.semantics.fusion import FusionConfig
 
 METHODS = ("re0", "paper")
+LIFT_STAGES = ("project", "align", "superpoints", "merge", "planes", "filter", "unions")
+"""The 3D stages' keys in ``SegmentResult.seconds`` (besides ``read`` and ``masks``)."""
 
 
 @dataclass
@@ -59,6 +62,7 @@ class SegmentConfig:
     superpoints: SuperpointConfig = field(default_factory=SuperpointConfig)
     hygiene: HygieneConfig = field(default_factory=HygieneConfig)
     planes: PlaneConfig = field(default_factory=PlaneConfig)
+    unions: UnionConfig = field(default_factory=UnionConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     embedder: str = "packaged"
@@ -95,6 +99,7 @@ class SegmentConfig:
             self.superpoints.enabled = False
             self.hygiene.split_depth_edges = False
             self.planes.enabled = False
+            self.unions.enabled = False
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -115,6 +120,10 @@ class SegmentResult:
         The sparse per-frame projections, for later stages (features).
     frame_ids : list of int
         Scene frame id of each observation's ``frame`` position.
+    unions : (M, 2) int32
+        Union proposals (``lift/unions.py``): the points of instances ``a`` and ``b``
+        together, a further, lower-scored prediction; none in ``--method paper``.
+    union_scores : (M,) float64
     seconds : dict
         Wall time per stage.
     counts : dict
@@ -127,6 +136,8 @@ class SegmentResult:
     frame_ids: list[int]
     seconds: dict[str, float]
     counts: dict[str, int]
+    unions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int32))
+    union_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_instances(self) -> int:
@@ -259,10 +270,7 @@ def segment(
         Show a progress bar (None: only on a terminal).
     """
     cfg = config or SegmentConfig()
-    seconds = {
-        k: 0.0
-        for k in ("read", "masks", "project", "align", "superpoints", "merge", "planes", "filter")
-    }
+    seconds = dict.fromkeys(("read", "masks", *LIFT_STAGES), 0.0)
     points = np.ascontiguousarray(scene.points, dtype=np.float32)
     votes = VoteTable(scene.n_points)
     observations: list[FrameObservation] = []
@@ -322,6 +330,10 @@ def segment(
     scores = score_by_label[old_ids]
     seconds["filter"] = time.perf_counter() - t0
 
+    t0 = time.perf_counter()
+    unions, union_scores = union_proposals(points, point_instance, scores, cfg.unions)
+    seconds["unions"] = time.perf_counter() - t0
+
     counts = {
         "frames": len(scene.frame_ids),
         "frames_skipped": len(scene.skipped),
@@ -333,6 +345,7 @@ def segment(
         "instances_detached": n_detached,
         "points_unassigned": int((point_instance == 0).sum()),
         "vote_entries": votes.n_entries,
+        "unions": int(unions.shape[0]),
     }
     return SegmentResult(
         point_instance=point_instance,
@@ -341,4 +354,6 @@ def segment(
         frame_ids=list(scene.frame_ids),
         seconds=seconds,
         counts=counts,
+        unions=unions,
+        union_scores=union_scores,
     )

@@ -1,0 +1,166 @@
+"""Union proposals: touching instance pairs as second guesses for split objects.
+
+A 2D model that cuts an object the same way in every view (SAM: a chair's seat and its
+back) leaves two instances that no view-consensus rule can join without also joining
+objects that merely touch (a monitor and its desk): the mask evidence is identical. The
+ScanNet protocol ranks *overlapping* predictions by score (as 3D proposal networks
+output them), so instead of deciding, re0 keeps the disjoint instances and adds, for
+every pair that touches in 3D and together is object-sized, their union as a further
+prediction with a low score. Where the pair is one object the union is the match;
+where it is two, the union is a false positive ranked below the instances. The
+disjoint labelling (``point_instance``) is untouched.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from re0.lift.filter import instance_groups
+
+
+@dataclass
+class UnionConfig:
+    """Which touching instance pairs become union proposals."""
+
+    enabled: bool = True
+    """Add union proposals to the submission: a low-scored second guess for objects the
+    2D masks split (the paper outputs the disjoint instances only)."""
+
+    voxel: float = 0.04
+    """Contact grid in metres: two instances touch where points of both fall into
+    one cell of this size."""
+
+    min_contact: int = 2
+    """Touching needs at least this many shared cells (a chair's back meets its seat
+    along a few centimetres in SAM's split; a low bar costs little, see
+    ``score_factor``)."""
+
+    max_extent: float = 2.0
+    """Object-sized: the union's span along its principal axis (2nd-98th percentile of
+    the projections) is at most this many metres, so a chair's seat and back qualify, a
+    sofa's cushions too, but a chair and the floor or two desks in a row do not."""
+
+    score_factor: float = 0.1
+    """A union's score is this times the lower of its two instances' scores, so it
+    ranks below the instances it joins (a second guess, never ahead of a first)."""
+
+    max_unions: int = 500
+    """At most this many proposals per scene (highest scores kept)."""
+
+
+def touching_pairs(
+    points: np.ndarray, point_instance: np.ndarray, voxel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Instance pairs sharing contact cells, and how many cells each pair shares.
+
+    Returns
+    -------
+    pairs : (M, 2) int64
+        ``a < b``, 1-based instance ids.
+    cells : (M,) int64
+        Shared cells per pair.
+    """
+    lab = np.asarray(point_instance, np.int64)
+    on = lab > 0
+    if not on.any():
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    cell = np.floor(np.asarray(points, np.float64)[on] / voxel).astype(np.int64)
+    cell -= cell.min(axis=0)
+    dims = cell.max(axis=0) + 1
+    n_lab = int(lab.max()) + 1
+    # One row per (cell, instance), sorted by cell (a single int64 key: 1-D unique is
+    # several times faster than unique over rows): a cell holding several instances
+    # shows up as a run; pairs up to three apart cover any cell of <= 4 instances.
+    both = np.unique(np.ravel_multi_index(cell.T, dims) * n_lab + lab[on])
+    key, inst = np.divmod(both, n_lab)
+    found = []
+    for gap in (1, 2, 3):
+        same = key[gap:] == key[:-gap]
+        found.append(inst[:-gap][same] * n_lab + inst[gap:][same])
+    codes, cells = np.unique(np.concatenate(found), return_counts=True)
+    if codes.size == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    # Within a cell instances are sorted ascending, so every code is (a < b).
+    pairs = np.stack(np.divmod(codes, n_lab), axis=1)
+    return pairs, cells.astype(np.int64)
+
+
+def _principal_span(p: np.ndarray) -> float:
+    """Span along the principal axis, 2nd-98th percentile (robust to a stray point)."""
+    c = p - p.mean(axis=0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    proj = c @ vecs[:, -1]
+    lo, hi = np.percentile(proj, [2.0, 98.0])
+    return float(hi - lo)
+
+
+def union_proposals(
+    points: np.ndarray,
+    point_instance: np.ndarray,
+    scores: np.ndarray,
+    config: UnionConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Touching, object-sized instance pairs and their union scores.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    point_instance : (N,) int
+        1..K, 0 = none.
+    scores : (K,) float
+        Score of instance k at row k-1.
+    config : UnionConfig
+
+    Returns
+    -------
+    pairs : (M, 2) int32
+        1-based instance ids ``a < b``; the union of their points is proposal m.
+    union_scores : (M,) float64
+        Sorted descending.
+    """
+    cfg = config or UnionConfig()
+    empty = np.zeros((0, 2), np.int32), np.zeros(0)
+    if not cfg.enabled:
+        return empty
+    pairs, cells = touching_pairs(points, point_instance, cfg.voxel)
+    pairs = pairs[cells >= cfg.min_contact]
+    if pairs.shape[0] == 0:
+        return empty
+    scores = np.asarray(scores, np.float64)
+    k = int(scores.shape[0])
+    order, bounds = instance_groups(np.asarray(point_instance), k)
+    pts = np.asarray(points, np.float64)
+    # A pair is no larger than its larger instance's span plus the other's: pairs whose
+    # instances alone already exceed the limit are skipped before any eigen solve.
+    span = np.zeros(k + 1)
+    for i in np.unique(pairs):
+        span[i] = _principal_span(pts[order[bounds[i - 1] : bounds[i]]])
+    pairs = pairs[np.maximum(span[pairs[:, 0]], span[pairs[:, 1]]) <= cfg.max_extent]
+    keep = [
+        _principal_span(
+            pts[np.r_[order[bounds[a - 1] : bounds[a]], order[bounds[b - 1] : bounds[b]]]]
+        )
+        <= cfg.max_extent
+        for a, b in pairs
+    ]
+    pairs = pairs[np.asarray(keep, bool)] if keep else pairs
+    if pairs.shape[0] == 0:
+        return empty
+    u_scores = union_scores(pairs, scores, cfg.score_factor)
+    top = np.argsort(-u_scores, kind="stable")[: cfg.max_unions]
+    return pairs[top].astype(np.int32), u_scores[top]
+
+
+def union_scores(pairs: np.ndarray, scores: np.ndarray, factor: float) -> np.ndarray:
+    """``factor`` x the lower score of each pair's instances (row k-1 for instance k):
+    applied to the 3D scores here and to the submission's confidences on export."""
+    s = np.asarray(scores, np.float64)
+    p = np.asarray(pairs, np.int64).reshape(-1, 2)
+    return factor * np.minimum(s[p[:, 0] - 1], s[p[:, 1] - 1])
+
+
+def union_masks(point_instance: np.ndarray, pairs: np.ndarray) -> list[np.ndarray]:
+    """The (N,) bool point mask of each union proposal."""
+    return [(point_instance == a) | (point_instance == b) for a, b in pairs]

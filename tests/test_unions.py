@@ -1,0 +1,79 @@
+"""Union proposals: touching, object-sized instance pairs as extra predictions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_predictions
+from re0.lift.unions import UnionConfig, touching_pairs, union_masks, union_proposals
+from re0.outputs import write_segmentation
+
+
+def _slab(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> np.ndarray:
+    axes = [np.arange(a, b + 1e-9, 0.01) for a, b in zip(lo, hi, strict=True)]
+    return np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 3)
+
+
+def _chairs() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A chair split as SAM splits it (seat 1, back 2, touching along the seat's rear
+    edge), a box 1 m away (3) and a 3 m long bench touching the box (4). Returns
+    points, the instance labels and the truth (chair 1, box 2, bench 3)."""
+    seat = _slab((0.0, 0.0, 0.45), (0.45, 0.45, 0.46))
+    back = _slab((0.0, 0.46, 0.47), (0.45, 0.47, 1.0))
+    box = _slab((1.5, 0.0, 0.0), (1.8, 0.3, 0.01))
+    bench = _slab((1.81, 0.0, 0.0), (4.8, 0.3, 0.01))
+    pts = np.concatenate([seat, back, box, bench])
+    sizes = [len(seat), len(back), len(box), len(bench)]
+    lab = np.repeat(np.arange(1, 5, dtype=np.int32), sizes)
+    truth = np.repeat(np.array([5001, 5001, 5002, 5003]), sizes)  # class 5: chair
+    return pts, lab, truth
+
+
+def test_touching_pairs_finds_only_what_touches() -> None:
+    pts, lab, _ = _chairs()
+    pairs, cells = touching_pairs(pts, lab, 0.04)
+    assert [tuple(p) for p in pairs] == [(1, 2), (3, 4)]
+    assert (cells >= 5).all()
+    # Unlabelled points never pair, and nothing pairs with itself.
+    lab0 = lab.copy()
+    lab0[lab == 2] = 0
+    assert touching_pairs(pts, lab0, 0.04)[0].tolist() == [[3, 4]]
+
+
+def test_union_proposals_join_object_sized_pairs_below_their_parts() -> None:
+    pts, lab, truth = _chairs()
+    scores = np.array([0.9, 0.8, 0.7, 0.6])
+    pairs, u_scores = union_proposals(pts, lab, scores, UnionConfig())
+    # The chair's two parts are one object-sized union; box + bench spans 3.3 m.
+    assert pairs.tolist() == [[1, 2]]
+    assert np.allclose(u_scores, 0.1 * 0.8)
+    assert union_proposals(pts, lab, scores, UnionConfig(enabled=False))[0].shape == (0, 2)
+    assert union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0))[0].shape == (2, 2)
+
+    # The split chair's best part (its back) matches the chair at IoU 0.54 only, so
+    # from IoU 0.55 up the chair is missed; the union matches it at 1.0 and AP rises.
+    preds = [(lab == k + 1, 0, float(scores[k])) for k in range(4)]
+    cfg = EvalConfig(label_mode="agnostic")
+    base = evaluate_arrays({"s": (truth, preds)}, cfg)
+    extra = [(m, 0, float(s)) for m, s in zip(union_masks(lab, pairs), u_scores, strict=True)]
+    more = evaluate_arrays({"s": (truth, preds + extra)}, cfg)
+    assert base["AP"] + 0.1 < more["AP"] and base["AP50"] == more["AP50"]
+
+
+def test_unions_written_to_the_submission(tmp_path: Path) -> None:
+    pts, lab, _ = _chairs()
+    out = write_segmentation(
+        tmp_path / "out", "s", pts.astype(np.float32), lab, np.array([0.9, 0.8, 0.7, 0.6]),
+        np.array([5, 5, 7, 8]), {}, {"scene": "s"},
+        unions=np.array([[1, 2]]), union_scores=np.array([0.08]),
+    )  # fmt: skip
+    lines = Path(out["submission"]).read_text().splitlines()
+    assert len(lines) == 5 and lines[-1] == "pred_mask/s_u001.txt 5 0.080000"
+    preds = read_predictions(Path(out["submission"]), lab.size)
+    assert preds[-1][0].sum() == ((lab == 1) | (lab == 2)).sum()
+    npz = np.load(tmp_path / "out" / "instances.npz")
+    assert npz["unions"].tolist() == [[1, 2]] and npz["union_scores"].shape == (1,)
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["scene"] == "s"
