@@ -8,7 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_predictions
-from re0.lift.unions import UnionConfig, touching_pairs, union_masks, union_proposals
+from re0.lift.unions import (
+    UnionConfig,
+    instance_moments,
+    pair_spans,
+    touching_pairs,
+    union_masks,
+    union_proposals,
+)
 from re0.outputs import write_segmentation
 
 
@@ -77,3 +84,20 @@ def test_unions_written_to_the_submission(tmp_path: Path) -> None:
     npz = np.load(tmp_path / "out" / "instances.npz")
     assert npz["unions"].tolist() == [[1, 2]] and npz["union_scores"].shape == (1,)
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["scene"] == "s"
+
+
+def test_pair_spans_match_the_union_computed_from_its_points() -> None:
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(3000, 3)) * [1.0, 0.2, 0.05] + rng.integers(0, 3, (3000, 1))
+    lab = rng.integers(1, 5, 3000).astype(np.int32)
+    pairs = np.array([[1, 2], [2, 4], [3, 4]])
+    n, mean, scatter = instance_moments(pts, lab, 4)
+    spans = pair_spans(pairs, n, mean, scatter)
+    for (a, b), got in zip(pairs, spans, strict=True):
+        u = pts[(lab == a) | (lab == b)]
+        want = np.sqrt(12 * np.linalg.eigvalsh(np.cov(u.T, bias=True))[-1])
+        assert abs(got - want) < 1e-9 * max(want, 1.0)
+    # A uniform 1.5 m segment spans 1.5 m.
+    seg = np.c_[np.linspace(0, 1.5, 2001), np.zeros((2001, 2))]
+    n, mean, scatter = instance_moments(seg, np.r_[np.ones(1000), np.full(1001, 2)].astype(int), 2)
+    assert abs(pair_spans(np.array([[1, 2]]), n, mean, scatter)[0] - 1.5) < 0.01

@@ -17,8 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from re0.lift.filter import instance_groups
-
 
 @dataclass
 class UnionConfig:
@@ -38,9 +36,10 @@ class UnionConfig:
     ``score_factor``)."""
 
     max_extent: float = 2.0
-    """Object-sized: the union's span along its principal axis (2nd-98th percentile of
-    the projections) is at most this many metres, so a chair's seat and back qualify, a
-    sofa's cushions too, but a chair and the floor or two desks in a row do not."""
+    """Object-sized: the union's length along its principal axis (``sqrt(12 x`` its
+    largest variance), exact for a uniform segment) is at most this many metres, so a
+    chair's seat and back qualify, a sofa's cushions too, but a chair and the floor or
+    two desks in a row do not."""
 
     score_factor: float = 0.1
     """A union's score is this times the lower of its two instances' scores, so it
@@ -87,13 +86,39 @@ def touching_pairs(
     return pairs, cells.astype(np.int64)
 
 
-def _principal_span(p: np.ndarray) -> float:
-    """Span along the principal axis, 2nd-98th percentile (robust to a stray point)."""
-    c = p - p.mean(axis=0)
-    _, vecs = np.linalg.eigh(c.T @ c)
-    proj = c @ vecs[:, -1]
-    lo, hi = np.percentile(proj, [2.0, 98.0])
-    return float(hi - lo)
+def instance_moments(
+    points: np.ndarray, point_instance: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Point count, mean and scatter matrix (sum of centred outer products) per
+    instance 0..k, from one ``bincount`` per coordinate and coordinate product."""
+    lab = np.asarray(point_instance, np.int64)
+    p = np.asarray(points, np.float64)
+    n = np.bincount(lab, minlength=k + 1).astype(np.float64)
+    sums = np.stack([np.bincount(lab, p[:, i], k + 1) for i in range(3)], axis=1)
+    mean = sums / np.maximum(n, 1.0)[:, None]
+    outer = np.empty((k + 1, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            outer[:, i, j] = outer[:, j, i] = np.bincount(lab, p[:, i] * p[:, j], k + 1)
+    scatter = outer - n[:, None, None] * mean[:, :, None] * mean[:, None, :]
+    return n, mean, scatter
+
+
+def pair_spans(
+    pairs: np.ndarray, n: np.ndarray, mean: np.ndarray, scatter: np.ndarray
+) -> np.ndarray:
+    """Length along the principal axis of each pair's union, as ``sqrt(12 lambda_max)``
+    (the exact length of a uniform segment; for a plate or an L of two plates within a
+    few per cent of it), from the instances' moments alone: no point is gathered, so a
+    thousand pairs cost one batched 3x3 eigen solve."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    na, nb = n[a], n[b]
+    tot = na + nb
+    d = mean[a] - mean[b]
+    # Parallel-axis rule: the union's scatter is both scatters plus the spread of the means.
+    s = scatter[a] + scatter[b] + (na * nb / tot)[:, None, None] * d[:, :, None] * d[:, None, :]
+    lam = np.linalg.eigvalsh(s / tot[:, None, None])[:, -1]
+    return np.sqrt(12.0 * np.maximum(lam, 0.0))
 
 
 def union_proposals(
@@ -129,23 +154,8 @@ def union_proposals(
     if pairs.shape[0] == 0:
         return empty
     scores = np.asarray(scores, np.float64)
-    k = int(scores.shape[0])
-    order, bounds = instance_groups(np.asarray(point_instance), k)
-    pts = np.asarray(points, np.float64)
-    # A pair is no larger than its larger instance's span plus the other's: pairs whose
-    # instances alone already exceed the limit are skipped before any eigen solve.
-    span = np.zeros(k + 1)
-    for i in np.unique(pairs):
-        span[i] = _principal_span(pts[order[bounds[i - 1] : bounds[i]]])
-    pairs = pairs[np.maximum(span[pairs[:, 0]], span[pairs[:, 1]]) <= cfg.max_extent]
-    keep = [
-        _principal_span(
-            pts[np.r_[order[bounds[a - 1] : bounds[a]], order[bounds[b - 1] : bounds[b]]]]
-        )
-        <= cfg.max_extent
-        for a, b in pairs
-    ]
-    pairs = pairs[np.asarray(keep, bool)] if keep else pairs
+    n, mean, scatter = instance_moments(points, point_instance, int(scores.shape[0]))
+    pairs = pairs[pair_spans(pairs, n, mean, scatter) <= cfg.max_extent]
     if pairs.shape[0] == 0:
         return empty
     u_scores = union_scores(pairs, scores, cfg.score_factor)
