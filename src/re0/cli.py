@@ -152,18 +152,9 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         help=doc(MergeConfig, "min_support") + "; --method paper sets 1",
     )
     g.add_argument("--no-merge", action="store_true", help="switch the merge module off")
-    g.add_argument(
-        "--no-mask-split",
-        action="store_true",
-        help="do not split masks at depth seams (re0; --method paper implies it): "
-        + doc(HygieneConfig, "split_depth_edges"),
-    )
-    g.add_argument(
-        "--no-superpoints",
-        action="store_true",
-        help="no superpoint smoothing (re0; --method paper implies it): "
-        + doc(SuperpointConfig, "enabled", "on in --method re0"),
-    )
+    re0_switch(g, "--no-mask-split", "do not split masks at depth seams", HygieneConfig,
+               "split_depth_edges")  # fmt: skip
+    re0_switch(g, "--no-superpoints", "no superpoint smoothing", SuperpointConfig)
     g.add_argument(
         "--keep-votes",
         type=int,
@@ -172,18 +163,8 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         help=doc(SuperpointConfig, "keep_votes")
         + " Worth it with good masks and dense frames (docs/quality.md).",
     )
-    g.add_argument(
-        "--no-planes",
-        action="store_true",
-        help="no planar-instance cleanup (re0; --method paper implies it): "
-        + doc(PlaneConfig, "enabled", "on in --method re0"),
-    )
-    g.add_argument(
-        "--no-unions",
-        action="store_true",
-        help="no union proposals in the submission (re0; --method paper implies it): "
-        + doc(UnionConfig, "enabled", "on in --method re0"),
-    )
+    re0_switch(g, "--no-planes", "no planar-instance cleanup", PlaneConfig)
+    re0_switch(g, "--no-unions", "no union proposals in the submission", UnionConfig)
     g.add_argument(
         "--min-points",
         type=int,
@@ -204,6 +185,17 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         "--no-cache", action="store_true", help="recompute masks even when the mask cache has them"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def re0_switch(g: Any, flag: str, what: str, cls: type, field_name: str = "enabled") -> None:
+    """A ``--no-X`` flag that turns off one of re0's additions to the paper's pipeline,
+    its help from the config field's docstring."""
+    g.add_argument(
+        flag,
+        action="store_true",
+        help=f"{what} (re0; --method paper implies it): "
+        + doc(cls, field_name, "on in --method re0"),
+    )
 
 
 def add_semantics_options(p: argparse.ArgumentParser) -> None:
