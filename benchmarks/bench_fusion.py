@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     masks = args.masks
     if masks == "auto":
         masks = "sam" if sam_available() else "classical"
-    scene = read_scannet(args.scene, ReadConfig(frame_step=args.frame_step))
+    scene = read_scannet(args.scene, ReadConfig(frame_step=args.frame_step, min_frames=0))
     provider = CachedProvider(make_provider(masks, scene))
     t0 = time.perf_counter()
     result = segment(scene, provider, progress=False)

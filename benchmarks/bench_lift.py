@@ -35,7 +35,7 @@ def make_masks(scene_dir: Path, out: Path, frame_step: int) -> None:
     from re0.masks.providers import ClassicalProvider, write_label_png
     from re0.scene.scannet import ReadConfig, read_scannet
 
-    sc = read_scannet(scene_dir, ReadConfig(frame_step=frame_step))
+    sc = read_scannet(scene_dir, ReadConfig(frame_step=frame_step, min_frames=0))
     todo = [f for f in sc.frame_ids if not (out / f"{f}.png").exists()]
     if not todo:
         return
@@ -54,7 +54,7 @@ def run_one(
     from re0.scene.scannet import ReadConfig, read_scannet
 
     cfg = SegmentConfig(method=method)
-    cfg.read = ReadConfig(frame_step=frame_step)
+    cfg.read = ReadConfig(frame_step=frame_step, min_frames=0)
     cfg.apply_method()
     cfg.superpoints.cache = not cold
     sc = read_scannet(scene_dir, cfg.read)

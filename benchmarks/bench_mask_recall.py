@@ -60,7 +60,7 @@ def main() -> int:
         if d is None or not (d / "gt_masks").is_dir():
             print(f"{name}: no gt_masks, skipped")
             continue
-        sc = read_scannet(d, ReadConfig(frame_step=args.frame_step))
+        sc = read_scannet(d, ReadConfig(frame_step=args.frame_step, min_frames=0))
         oracle = OracleProvider(sc)
         prov = CachedProvider(make_provider(args.masks, sc))
         ious, split_ious, n_masks = [], [], []

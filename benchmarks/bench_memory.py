@@ -51,7 +51,8 @@ def main() -> int:
             "sys.exit(rc)"
         )
         cmd = [sys.executable, "-c", code, "segment", str(scene), "--out", str(out)]
-        cmd += ["--masks", "oracle", "--frame-step", str(args.frame_step), "--size", size]
+        cmd += ["--masks", "oracle", "--frame-step", str(args.frame_step), "--min-frames", "0"]
+        cmd += ["--size", size]
         t0 = time.perf_counter()
         proc = subprocess.run([*cmd, "--quiet"], capture_output=True, text=True)
         if proc.returncode:

@@ -31,6 +31,7 @@ import json
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -70,6 +71,7 @@ def run(
     frame_step: int,
     overrides: dict[str, object],
     key_motion: tuple[float, float] | None = None,
+    min_frames: int = 0,
 ) -> dict[str, float]:
     from re0.evaluate.diagnostics import diagnose
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
@@ -81,7 +83,7 @@ def run(
 
     method, fields = VARIANTS[variant]
     cfg = SegmentConfig(method=method)
-    cfg.read = ReadConfig(frame_step=frame_step, key_motion=key_motion)
+    cfg.read = ReadConfig(frame_step=frame_step, min_frames=min_frames, key_motion=key_motion)
     cfg.apply_method()
     sam_fields = {k[4:]: v for k, v in overrides.items() if k.startswith("sam.")}
     stage_fields = {k: v for k, v in overrides.items() if not k.startswith("sam.")}
@@ -125,6 +127,13 @@ def main() -> int:
     ap.add_argument("--scenes", default="synth3,scene0470_00")
     ap.add_argument("--masks", default="oracle,oracle-noisy,sam")
     ap.add_argument("--frame-step", type=int, default=10)
+    ap.add_argument(
+        "--min-frames",
+        type=int,
+        default=0,
+        help="ReadConfig.min_frames (the CLI's default is 50; 0 here: exactly every "
+        "--frame-step-th frame, for both methods)",
+    )
     ap.add_argument("--variants", default="paper,re0,re0-nosp")
     ap.add_argument(
         "--key-motion",
@@ -134,6 +143,8 @@ def main() -> int:
     )
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE")
     args = ap.parse_args()
+    # The reader says once per scene when --min-frames shrinks the step; the header says it.
+    warnings.filterwarnings("ignore", message=".*frames: frame step")
     overrides: dict[str, object] = {}
     for item in args.set:
         key, _, value = item.partition("=")
@@ -148,6 +159,7 @@ def main() -> int:
         f"{'3D s':>6}{'total s':>8}"
     )
     keys = f", key motion {key_motion}" if key_motion else ""
+    keys += f", at least {args.min_frames} frames" if args.min_frames else ""
     print(f"class-agnostic ScanNet AP, frame step {args.frame_step}{keys}; overrides: {overrides}")
     print(head)
     print("-" * len(head))
@@ -158,7 +170,7 @@ def main() -> int:
             continue
         for masks in args.masks.split(","):
             for variant in args.variants.split(","):
-                r = run(d, masks, variant, args.frame_step, overrides, key_motion)
+                r = run(d, masks, variant, args.frame_step, overrides, key_motion, args.min_frames)
                 print(
                     f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
                     f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unions']:>5d}{r['objects']:>5d}"

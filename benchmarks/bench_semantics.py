@@ -109,8 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out / f"out_{scene.name}"
         t0 = time.perf_counter()
         argv_seg = ["segment", str(scene), "--out", str(out), "--masks", args.masks,
-                    "--frame-step", str(args.frame_step), "--embedder", args.embedder,
-                    "--quiet"]  # fmt: skip
+                    "--frame-step", str(args.frame_step), "--min-frames", "0",
+                    "--embedder", args.embedder, "--quiet"]  # fmt: skip
         if re0(argv_seg) != 0:
             return 1
         wall = time.perf_counter() - t0

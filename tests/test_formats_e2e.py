@@ -21,7 +21,7 @@ from re0.scene.ply import read_ply
 from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
 
 FRAMES = 60
-STEP = ["--frame-step", "5"]
+STEP = ["--frame-step", "5", "--min-frames", "0"]
 
 
 @pytest.fixture(scope="module")

@@ -223,7 +223,7 @@ def test_7scenes_single_sequence_folder_and_step(synth: SynthScene, tmp_path: Pa
     write_7scenes(tmp_path / "office", synth, seqs=2)
     seq = tmp_path / "office" / "seq-02"
     assert detect_format(seq) == "7scenes"
-    sc = read_scene(seq, ReadConfig(frame_step=2, size=(60, 80)))
+    sc = read_scene(seq, ReadConfig(frame_step=2, min_frames=0, size=(60, 80)))
     assert sc.frame_ids == [0, 2]
 
 

@@ -9,13 +9,13 @@ import pytest
 from PIL import Image
 from scenes import plane_scene
 
-from re0.scene.scannet import ReadConfig, parse_size, read_scannet
+from re0.scene.scannet import ReadConfig, frame_stride, parse_size, read_scannet
 from re0.scene.types import Intrinsics, SceneError
 
 
 def test_reads_and_resizes_to_processing_size(tmp_path: Path) -> None:
     root = plane_scene(tmp_path / "sceneA", frames=5)
-    sc = read_scannet(root, ReadConfig(frame_step=2, size=(12, 16)))
+    sc = read_scannet(root, ReadConfig(frame_step=2, min_frames=0, size=(12, 16)))
     assert sc.name == "sceneA"
     assert sc.frame_ids == [0, 2, 4]
     assert sc.points.shape == (80 * 56, 3) and sc.points.dtype == np.float32
@@ -112,3 +112,22 @@ def test_key_frames_by_camera_motion() -> None:
     assert parse_key_motion("0.1,8") == (0.1, 8.0)
     with pytest.raises(argparse.ArgumentTypeError):
         parse_key_motion("0.1")
+
+
+def test_frame_step_shrinks_to_keep_min_frames(tmp_path: Path) -> None:
+    cfg = ReadConfig(frame_step=10, min_frames=50)
+    with pytest.warns(UserWarning, match="110 frames: frame step 2 instead of 10, to keep 55"):
+        assert frame_stride(110, cfg, "s") == 2
+    with pytest.warns(UserWarning, match="300 frames: frame step 6 instead of 10, to keep 50"):
+        assert frame_stride(300, cfg) == 6
+    assert frame_stride(500, cfg) == 10  # a long video keeps the paper's step
+    assert frame_stride(5000, cfg) == 10
+    with pytest.warns(UserWarning):
+        assert frame_stride(40, cfg) == 1  # fewer frames than asked for: all of them
+    assert frame_stride(1, cfg) == 10  # one frame either way: no change, no warning
+    assert frame_stride(110, ReadConfig(frame_step=10, min_frames=0)) == 10
+    # The reader applies it: 12 frames, step 10, at least 6 -> step 2.
+    root = plane_scene(tmp_path / "s", frames=12)
+    with pytest.warns(UserWarning, match="frame step 2 instead of 10"):
+        sc = read_scannet(root, ReadConfig(frame_step=10, min_frames=6, size=(12, 16)))
+    assert sc.frame_ids == [0, 2, 4, 6, 8, 10]

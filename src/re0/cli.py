@@ -62,6 +62,13 @@ def add_frame_options(g: Any) -> None:
         "--frame-step", type=int, default=ReadConfig.frame_step, help=doc(ReadConfig, "frame_step")
     )
     g.add_argument(
+        "--min-frames",
+        type=int,
+        default=ReadConfig.min_frames,
+        metavar="N",
+        help=doc(ReadConfig, "min_frames"),
+    )
+    g.add_argument(
         "--key-motion",
         type=parse_key_motion,
         default=None,
@@ -220,6 +227,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg = SegmentConfig(method=args.method)
     cfg.read = ReadConfig(
         frame_step=args.frame_step,
+        min_frames=getattr(args, "min_frames", ReadConfig.min_frames),
         size=tuple(args.size),
         ply=args.ply,
         key_motion=getattr(args, "key_motion", None),
@@ -456,7 +464,12 @@ def cmd_masks(args: argparse.Namespace) -> int:
     from re0.pipeline import predict_frames
     from re0.scene.readers import open_scene
 
-    read = ReadConfig(frame_step=args.frame_step, size=args.size, key_motion=args.key_motion)
+    read = ReadConfig(
+        frame_step=args.frame_step,
+        min_frames=args.min_frames,
+        size=args.size,
+        key_motion=args.key_motion,
+    )
     scene = open_scene(args.scene, read, source_config(args), cloud=False)
     provider = cached(make_provider(args.masks, scene), args.masks, args.no_cache)
     out = prepare_out_dir(args.out)

@@ -100,6 +100,7 @@ class SegmentConfig:
             self.hygiene.split_depth_edges = False
             self.planes.enabled = False
             self.unions.enabled = False
+            self.read.min_frames = 0
         return self
 
     def to_dict(self) -> dict[str, Any]:

@@ -33,6 +33,7 @@ from re0.scene.scannet import (
     ReadConfig,
     depth_to_metres,
     find_point_cloud,
+    frame_stride,
     image_size,
     load_color,
     load_depth,
@@ -380,7 +381,7 @@ def _list_7scenes(root: Path, cfg: ReadConfig) -> _Listing:
     if not listed:
         raise SceneError(f"{seqs[0]}: no frame-XXXXXX.pose.txt files")
     listed.sort()
-    picked = listed[:: cfg.frame_step]
+    picked = listed[:: frame_stride(len(listed), cfg, seqs[0].parent)]
     entries = []
     for fid, seq, num in picked:
         color = seq / f"frame-{num}.color.png"
@@ -527,7 +528,7 @@ def _list_tum(root: Path, cfg: ReadConfig, tolerance: float) -> _Listing:
     gt = gt[np.argsort(gt[:, 0], kind="stable")]
     d_order = np.argsort(t_depth, kind="stable")
     # Frames are the colour images in rgb.txt order, every frame_step-th.
-    picked = np.arange(len(rgb_rows))[:: cfg.frame_step]
+    picked = np.arange(len(rgb_rows))[:: frame_stride(len(rgb_rows), cfg, root)]
     di, ddt = _nearest(t_depth[d_order], t_rgb[picked])
     # Poses belong to the colour camera: look them up at the colour timestamp.
     poses, has_pose = tum_poses(gt, t_rgb[picked], tolerance)
@@ -669,7 +670,7 @@ def _list_manifest(root: Path, cfg: ReadConfig) -> _Listing:
                 f"{path}: {where}missing required field 'intrinsics' (no scene-level default)"
             )
         listed.append((fid, fr, where))
-    picked = listed[:: cfg.frame_step]
+    picked = listed[:: frame_stride(len(listed), cfg, path)]
     entries = []
     for fid, fr, where in picked:
         try:

@@ -35,7 +35,16 @@ class ReadConfig:
     """How frames are selected and resized."""
 
     frame_step: int = 10
-    """Use every k-th frame ("jump frame" of the paper; 10 there)."""
+    """Use every k-th frame ("jump frame" of the paper; 10 there), or a smaller step
+    where ``min_frames`` asks for it."""
+
+    min_frames: int = 50
+    """re0: when every ``frame_step``-th frame would leave fewer frames than this, the
+    step shrinks to ``frames // min_frames`` (at least 1), so a short or sparsely
+    captured scan keeps enough views for the view-consensus merge (scene0470_00's 110
+    views: step 2, 55 views, instead of 11). A scan of ``frame_step x min_frames``
+    frames or more (500: 17 s of 30 fps video) keeps the step. 0 = exactly every
+    ``frame_step``-th frame (``--method paper``)."""
 
     size: tuple[int, int] = (240, 320)
     """Processing resolution (height, width) for masks, depth and projection (paper: 240 x 320)."""
@@ -332,6 +341,25 @@ def select_keyframes(poses: np.ndarray, key_motion: tuple[float, float] | None) 
     return np.asarray(kept)
 
 
+def frame_stride(n_frames: int, cfg: ReadConfig, where: object = None) -> int:
+    """The step between used frames: ``cfg.frame_step``, or smaller so that at least
+    ``cfg.min_frames`` of ``n_frames`` are used (one line of warning says so, naming
+    ``where``)."""
+    step = cfg.frame_step
+    if cfg.min_frames > 0 and -(-n_frames // step) < cfg.min_frames:
+        step = max(1, min(step, n_frames // cfg.min_frames))
+        if -(-n_frames // step) == -(-n_frames // cfg.frame_step):
+            step = cfg.frame_step  # no more views either way (a scan of a few frames)
+        else:
+            warnings.warn(
+                f"{where or 'scan'}: {n_frames} frames: frame step {step} instead of "
+                f"{cfg.frame_step}, to keep {-(-n_frames // step)} views "
+                f"(--min-frames {cfg.min_frames}; 0 keeps the step)",
+                stacklevel=3,
+            )
+    return step
+
+
 def warn_skipped(root: Path, skipped: dict[int, str], total: int, stacklevel: int = 3) -> None:
     """One warning counting the frames dropped while listing (nothing if none were)."""
     if skipped:
@@ -387,7 +415,7 @@ def read_scannet(
     poses = _numeric_stems(root / "pose", (".txt",))
 
     skipped: dict[int, str] = {}
-    ids = sorted(colors)[:: cfg.frame_step]
+    ids = sorted(colors)[:: frame_stride(len(colors), cfg, root)]
     kept: list[int] = []
     pose_cache: dict[int, np.ndarray] = {}
     for fid in ids:

@@ -123,6 +123,8 @@ def open_scene(seg: SegmentationOutput, cloud: bool = False) -> Scene:
 
     config = seg.summary.get("config", {})
     read = dict(config.get("read", {}))
+    # Outputs of re0 < 0.3 used every frame_step-th frame: no min_frames then.
+    read.setdefault("min_frames", 0)
     if "size" in read:
         read["size"] = tuple(read["size"])
     source = dict(config.get("source", {}))
