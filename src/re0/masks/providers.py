@@ -54,7 +54,8 @@ class PrecomputedProvider:
             if missing:
                 raise SceneError(
                     f"{self.folder}: no mask for {len(missing)} of {len(scene.frame_ids)} frames "
-                    f"(first: {missing[0]}.png)"
+                    f"(first: {missing[0]}.png; write them with re0 masks and the same "
+                    "--frame-step / --min-frames; --method paper uses --min-frames 0)"
                 )
 
     def __call__(self, frame: Frame) -> np.ndarray:
