@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from re0.lift.filter import instance_groups
+from re0.lift.unions import union_masks
 from re0.scene.ply import write_ply
 from re0.scene.types import SceneError
 
@@ -312,9 +313,9 @@ def write_segmentation(
             _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(point_instance == i + 1))
             lines.append(f"pred_mask/{fname} {int(lab[i])} {float(scores[i]):.6f}\n")
         sizes = np.bincount(point_instance, minlength=k + 1)
-        for m, ((a, b), u_score) in enumerate(zip(pairs, u_scores, strict=True)):
+        masks = union_masks(point_instance, pairs)
+        for m, ((a, b), u_score, mask) in enumerate(zip(pairs, u_scores, masks, strict=True)):
             fname = f"{scene_name}_u{m + 1:03d}.txt"
-            mask = (point_instance == a) | (point_instance == b)
             _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(mask))
             u_lab = lab[(a if sizes[a] >= sizes[b] else b) - 1]
             lines.append(f"pred_mask/{fname} {int(u_lab)} {float(u_score):.6f}\n")

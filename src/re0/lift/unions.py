@@ -13,9 +13,12 @@ disjoint labelling (``point_instance``) is untouched.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+
+from re0.lift.filter import instance_groups
 
 
 @dataclass
@@ -171,6 +174,14 @@ def union_scores(pairs: np.ndarray, scores: np.ndarray, factor: float) -> np.nda
     return factor * np.minimum(s[p[:, 0] - 1], s[p[:, 1] - 1])
 
 
-def union_masks(point_instance: np.ndarray, pairs: np.ndarray) -> list[np.ndarray]:
-    """The (N,) bool point mask of each union proposal."""
-    return [(point_instance == a) | (point_instance == b) for a, b in pairs]
+def union_masks(point_instance: np.ndarray, pairs: np.ndarray) -> Iterator[np.ndarray]:
+    """The (N,) bool point mask of each union proposal, one at a time (500 masks of a
+    377k-point scan would hold 190 MB): points grouped by instance in one sort, so a
+    mask costs its two instances' points, not two comparisons over the whole cloud."""
+    lab = np.asarray(point_instance)
+    order, bounds = instance_groups(lab, int(lab.max(initial=0)))
+    for a, b in np.asarray(pairs, np.int64).reshape(-1, 2):
+        mask = np.zeros(lab.shape[0], bool)
+        mask[order[bounds[a - 1] : bounds[a]]] = True
+        mask[order[bounds[b - 1] : bounds[b]]] = True
+        yield mask

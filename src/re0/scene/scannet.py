@@ -345,19 +345,22 @@ def frame_stride(n_frames: int, cfg: ReadConfig, where: object = None) -> int:
     """The step between used frames: ``cfg.frame_step``, or smaller so that at least
     ``cfg.min_frames`` of ``n_frames`` are used (one line of warning says so, naming
     ``where``)."""
+
+    def views(step: int) -> int:
+        return -(-n_frames // step)
+
     step = cfg.frame_step
-    if cfg.min_frames > 0 and -(-n_frames // step) < cfg.min_frames:
-        step = max(1, min(step, n_frames // cfg.min_frames))
-        if -(-n_frames // step) == -(-n_frames // cfg.frame_step):
-            step = cfg.frame_step  # no more views either way (a scan of a few frames)
-        else:
-            warnings.warn(
-                f"{where or 'scan'}: {n_frames} frames: frame step {step} instead of "
-                f"{cfg.frame_step}, to keep {-(-n_frames // step)} views "
-                f"(--min-frames {cfg.min_frames}; 0 keeps the step)",
-                stacklevel=3,
-            )
-    return step
+    if cfg.min_frames <= 0 or views(step) >= cfg.min_frames:
+        return step
+    smaller = max(1, n_frames // cfg.min_frames)
+    if views(smaller) == views(step):
+        return step  # no more views either way (a scan of a few frames)
+    warnings.warn(
+        f"{where or 'scan'}: {n_frames} frames: frame step {smaller} instead of {step}, to "
+        f"keep {views(smaller)} views (--min-frames {cfg.min_frames}; 0 keeps the step)",
+        stacklevel=3,
+    )
+    return smaller
 
 
 def warn_skipped(root: Path, skipped: dict[int, str], total: int, stacklevel: int = 3) -> None:
