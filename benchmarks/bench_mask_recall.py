@@ -1,7 +1,7 @@
 """How well a mask provider recovers ground-truth instance images, per scene.
 
     .venv/bin/python benchmarks/bench_mask_recall.py [--scenes synth3,scene0470_00]
-        [--masks sam] [--frame-step 10]
+        [--masks sam] [--frame-step 10] [--set granularity='"best"' ...]
 
 For every frame at the frame step, each ground-truth instance that covers at least 1 %
 of the frame counts as recovered when one predicted mask overlaps it with IoU >= 0.5.
@@ -9,7 +9,8 @@ Prints, per scene, the share recovered, the median best IoU, and masks per frame
 the provider's masks and for the masks the 3D stage lifts (after the depth-seam split of
 ``re0.masks.hygiene``).
 Scenes: synthetic rooms (``synthS``) and ../shared/data scenes with ``gt_masks/``.
-Masks come from the on-disk mask cache when present.
+Masks come from the on-disk mask cache when present. ``--set field=value`` (JSON value)
+overrides a ``SamConfig`` field of the ``sam`` masks, for sweeps.
 """
 
 from __future__ import annotations
@@ -40,7 +41,11 @@ def main() -> int:
     ap.add_argument("--scenes", default="synth3,scene0470_00")
     ap.add_argument("--masks", default="sam")
     ap.add_argument("--frame-step", type=int, default=10)
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     args = ap.parse_args()
+    import json
+
+    sam_fields = {k: json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
 
     from re0.masks.cache import CachedProvider
     from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
@@ -48,7 +53,8 @@ def main() -> int:
     from re0.pipeline import predict_frames
     from re0.scene.scannet import ReadConfig, read_scannet
 
-    print(f"masks {args.masks}, frame step {args.frame_step}, GT instances >= 1% of a frame")
+    sets = f", sam overrides {sam_fields}" if sam_fields else ""
+    print(f"masks {args.masks}, frame step {args.frame_step}{sets}, GT instances >= 1% of a frame")
     head = (
         f"{'scene':<14}{'frames':>7}{'GT inst':>8}{'IoU>=.5':>9}{'median IoU':>11}{'masks/fr':>9}"
         f"{'split >=.5':>11}{'split med':>10}"
@@ -62,7 +68,12 @@ def main() -> int:
             continue
         sc = read_scannet(d, ReadConfig(frame_step=args.frame_step, min_frames=0))
         oracle = OracleProvider(sc)
-        prov = CachedProvider(make_provider(args.masks, sc))
+        if args.masks == "sam":
+            from re0.masks.sam import make_sam_provider
+
+            prov = CachedProvider(make_sam_provider(**sam_fields))
+        else:
+            prov = CachedProvider(make_provider(args.masks, sc))
         ious, split_ious, n_masks = [], [], []
         for frame, labels in predict_frames(sc, prov):
             gt = oracle(frame)

@@ -10,6 +10,8 @@ vocabulary without merges needs no files from the hub).
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -69,6 +71,30 @@ def test_packaged_shapes_norms_determinism_batching(packaged, photos) -> None:
     t = packaged.embed_texts(["chair", "office chair", "chair"])
     assert t.shape == (3, packaged.dim) and _unit_rows(t) and np.array_equal(t[0], t[2])
     assert packaged.embed_texts([]).shape == (0, packaged.dim)
+
+
+def test_packaged_warm_load_imports_no_torch(packaged, photos, tmp_path: Path) -> None:
+    """With the ONNX export and the text embeddings cached (the fixture and this test
+    made them), a new process builds the embedder without importing PyTorch or
+    sentence-transformers, and gives the same vectors as the loaded models."""
+    names = [f"object number {i}" for i in range(12)]
+    want_txt = packaged.embed_texts(names)  # computed by MiniLM here, cached on disk
+    np.save(tmp_path / "photos.npy", np.stack([p[:200, :200] for p in photos[:2]]))
+    code = f"""
+import json, sys
+import numpy as np
+from re0.semantics.embedders import PackagedEmbedder
+e = PackagedEmbedder()
+d = {str(tmp_path)!r}
+np.save(d + "/txt.npy", e.embed_texts({names!r}))
+np.save(d + "/img.npy", e.embed_images(list(np.load(d + "/photos.npy"))))
+print(json.dumps([m in sys.modules for m in ("torch", "sentence_transformers", "transformers")]))
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(run.stdout.strip().splitlines()[-1]) == [False, False, False], run.stderr
+    assert np.array_equal(np.load(tmp_path / "txt.npy"), want_txt)
+    want_crops = packaged.embed_images([p[:200, :200] for p in photos[:2]])
+    np.testing.assert_allclose(np.load(tmp_path / "img.npy"), want_crops, atol=1e-6)
 
 
 def test_packaged_on_crops_of_a_real_scan(packaged) -> None:
