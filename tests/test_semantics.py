@@ -97,6 +97,18 @@ print(json.dumps([m in sys.modules for m in ("torch", "sentence_transformers", "
     np.testing.assert_allclose(np.load(tmp_path / "img.npy"), want_crops, atol=1e-6)
 
 
+def test_minilm_in_numpy_matches_sentence_transformers(packaged) -> None:
+    """The NumPy forward pass of MiniLM against sentence-transformers' own, on texts of
+    very different lengths in one batch (padding) and one past 256 tokens (truncation)."""
+    texts = ["chair", "a photo of an office chair.", "Ünïcödé café, 3 cups", "table " * 300]
+    want = np.asarray(packaged._text.encode(texts, normalize_embeddings=True))  # the ST model
+    got = packaged._encode(texts)
+    assert packaged.text_backend == "numpy" and packaged._text_numpy is not None
+    assert got.shape == want.shape == (4, 384) and _unit_rows(got)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    assert not np.allclose(got[0], got[1], atol=1e-2)  # different texts, different vectors
+
+
 def test_packaged_on_crops_of_a_real_scan(packaged) -> None:
     color = Path(__file__).resolve().parents[2] / "shared" / "data" / "scene0470_00" / "color"
     files = sorted(color.glob("*.jpg"))[:2] if color.is_dir() else []

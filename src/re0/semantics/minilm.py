@@ -1,0 +1,150 @@
+"""all-MiniLM-L6-v2 sentence embeddings in NumPy: a BERT encoder read from safetensors.
+
+The packaged embedder's text side. sentence-transformers gives the same vectors (to
+~1e-6, see the tests), but importing it (it imports transformers and PyTorch) takes
+~9 s on two cores, which made every ``re0 query`` wait that long for a 6-layer, 384-wide
+encoder that runs in milliseconds. This is that encoder's forward pass (BERT: word,
+position and type embeddings, LayerNorm, 6 x [self-attention, dense, residual,
+LayerNorm, GELU feed-forward, residual, LayerNorm]), then sentence-transformers'
+modules of this model: mean over the tokens, L2 normalisation. Tokenisation is the
+model's own ``tokenizer.json`` through the ``tokenizers`` package, called the way
+sentence-transformers calls it (pad to the longest text, truncate at 256 tokens).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.special import erf
+
+
+@dataclass
+class MiniLM:
+    """Weights, shape and tokenizer of a BERT sentence encoder (``BertModel`` layout).
+
+    Attributes
+    ----------
+    weights : dict of str -> float32 array
+        The safetensors tensors by name (``embeddings.*``, ``encoder.layer.N.*``).
+    layers, heads : int
+        Encoder layers and attention heads.
+    eps : float
+        LayerNorm epsilon.
+    tokenizer : tokenizers.Tokenizer
+        Padding to the longest text in a batch and truncation at ``max_tokens``.
+    """
+
+    weights: dict[str, np.ndarray]
+    layers: int
+    heads: int
+    eps: float
+    tokenizer: Any
+
+
+def load_minilm(model_dir: Path, max_tokens: int = 256) -> MiniLM:
+    """Read ``config.json``, ``model.safetensors`` and ``tokenizer.json`` of a BERT model
+    folder (a sentence-transformers folder's root). Raises OSError / KeyError / ValueError
+    when a file is missing or is not a BERT model."""
+    from safetensors.numpy import load_file
+    from tokenizers import Tokenizer
+
+    cfg = json.loads((model_dir / "config.json").read_text())
+    if cfg.get("model_type") != "bert" or cfg.get("hidden_act") != "gelu":
+        raise ValueError(f"{model_dir}: not a BERT model with exact GELU")
+    raw = load_file(str(model_dir / "model.safetensors"))
+    # Checkpoints saved by BertModel have no prefix; ones saved from a task model do.
+    weights = {k.removeprefix("bert."): v for k, v in raw.items()}
+    tok = Tokenizer.from_file(str(model_dir / "tokenizer.json"))
+    # tokenizer.json says fixed padding to 128; sentence-transformers pads to the longest.
+    tok.enable_truncation(max_tokens)
+    tok.enable_padding(pad_id=int(cfg.get("pad_token_id", 0)), pad_token="[PAD]")
+    return MiniLM(
+        weights=weights,
+        layers=int(cfg["num_hidden_layers"]),
+        heads=int(cfg["num_attention_heads"]),
+        eps=float(cfg["layer_norm_eps"]),
+        tokenizer=tok,
+    )
+
+
+def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
+    mu = x.mean(axis=-1, keepdims=True)
+    var = ((x - mu) ** 2).mean(axis=-1, keepdims=True)
+    return (x - mu) / np.sqrt(var + eps) * w + b
+
+
+def _dense(x: np.ndarray, m: MiniLM, name: str) -> np.ndarray:
+    # One GEMM over all tokens: a (n, t, d) @ (d, e) product would be n small ones.
+    flat = x.reshape(-1, x.shape[-1]) @ m.weights[f"{name}.weight"].T
+    return (flat + m.weights[f"{name}.bias"]).reshape(*x.shape[:-1], -1)
+
+
+def hidden_states(m: MiniLM, ids: np.ndarray, mask: np.ndarray, types: np.ndarray) -> np.ndarray:
+    """Last hidden states ``(n, t, d)`` float32 of token ids ``(n, t)`` with their attention
+    mask (1 = token, 0 = padding) and token type ids."""
+    w = m.weights
+    n, t = ids.shape
+    x = (
+        w["embeddings.word_embeddings.weight"][ids]
+        + w["embeddings.position_embeddings.weight"][np.arange(t)][None]
+        + w["embeddings.token_type_embeddings.weight"][types]
+    )
+    x = _layer_norm(x, w["embeddings.LayerNorm.weight"], w["embeddings.LayerNorm.bias"], m.eps)
+    d = x.shape[-1]
+    hd = d // m.heads
+    # Padding keys get the most negative float added, as transformers' eager attention does.
+    bias = np.where(mask[:, None, None, :] > 0, 0.0, np.finfo(np.float32).min).astype(np.float32)
+    for i in range(m.layers):
+        p = f"encoder.layer.{i}"
+
+        def heads(y: np.ndarray) -> np.ndarray:
+            return y.reshape(n, t, m.heads, hd).transpose(0, 2, 1, 3)
+
+        q = heads(_dense(x, m, f"{p}.attention.self.query"))
+        k = heads(_dense(x, m, f"{p}.attention.self.key"))
+        v = heads(_dense(x, m, f"{p}.attention.self.value"))
+        s = q @ k.transpose(0, 1, 3, 2) / np.float32(np.sqrt(hd)) + bias
+        s = np.exp(s - s.max(axis=-1, keepdims=True))
+        a = (s / s.sum(axis=-1, keepdims=True)) @ v
+        a = a.transpose(0, 2, 1, 3).reshape(n, t, d)
+        x = _layer_norm(
+            _dense(a, m, f"{p}.attention.output.dense") + x,
+            w[f"{p}.attention.output.LayerNorm.weight"],
+            w[f"{p}.attention.output.LayerNorm.bias"],
+            m.eps,
+        )
+        h = _dense(x, m, f"{p}.intermediate.dense")
+        h = (0.5 * h * (1.0 + erf(h / np.float32(np.sqrt(2.0))))).astype(np.float32)  # exact GELU
+        x = _layer_norm(
+            _dense(h, m, f"{p}.output.dense") + x,
+            w[f"{p}.output.LayerNorm.weight"],
+            w[f"{p}.output.LayerNorm.bias"],
+            m.eps,
+        )
+    return x.astype(np.float32)
+
+
+def sentence_embeddings(m: MiniLM, sentences: list[str], batch_size: int = 64) -> np.ndarray:
+    """Unit sentence vectors ``(n, d)`` float32: mean of the token states over the
+    attention mask, L2-normalised (sentence-transformers' Pooling + Normalize)."""
+    d = m.weights["embeddings.word_embeddings.weight"].shape[1]
+    out = np.zeros((len(sentences), d), np.float32)
+    # Batches of similar length, as sentence-transformers sorts them: less padding.
+    lengths = [len(e.ids) for e in m.tokenizer.encode_batch(sentences, add_special_tokens=False)]
+    order = np.argsort(-np.asarray(lengths, np.int64), kind="stable")
+    for start in range(0, len(sentences), batch_size):
+        rows = order[start : start + batch_size]
+        enc = m.tokenizer.encode_batch([sentences[i] for i in rows])
+        ids = np.array([e.ids for e in enc], np.int64)
+        mask = np.array([e.attention_mask for e in enc], np.int64)
+        types = np.array([e.type_ids for e in enc], np.int64)
+        h = hidden_states(m, ids, mask, types)
+        msk = mask[:, :, None].astype(np.float32)
+        pooled = (h * msk).sum(axis=1) / np.maximum(msk.sum(axis=1), 1e-9)
+        norm = np.linalg.norm(pooled, axis=1, keepdims=True)
+        out[rows] = pooled / np.maximum(norm, 1e-12)
+    return out
