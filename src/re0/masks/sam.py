@@ -519,6 +519,7 @@ class SamProvider:
         so = ort.SessionOptions()
         so.intra_op_num_threads = cfg.threads
         so.inter_op_num_threads = 1
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         providers = ["CPUExecutionProvider"]
         self._enc = ort.InferenceSession(str(enc), so, providers=providers)

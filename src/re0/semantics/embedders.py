@@ -202,6 +202,8 @@ def _cached_onnx(name: str, export: Any, cache: bool) -> Any:
             return None
     so = ort.SessionOptions()
     so.intra_op_num_threads = max(1, min(4, os.cpu_count() or 1))
+    # Idle ORT threads would spin on the cores the crop resizing between runs needs.
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     try:
         return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
