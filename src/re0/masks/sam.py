@@ -570,6 +570,15 @@ class SamProvider:
         list of (H, W) int32
             One label image per frame, 0 = background.
         """
+        from threadpoolctl import threadpool_limits
+
+        # One BLAS thread while masks are made: the post-processing's products are small
+        # (faster on one thread), and OpenBLAS's idle threads would otherwise spin on
+        # the cores the next onnxruntime run needs (0.84 -> 0.76 s/frame, same masks).
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._predict_batch(frames)
+
+    def _predict_batch(self, frames: Sequence[Frame]) -> list[np.ndarray]:
         import time
 
         self.stats = _Stats()
