@@ -109,6 +109,21 @@ def test_minilm_in_numpy_matches_sentence_transformers(packaged) -> None:
     assert not np.allclose(got[0], got[1], atol=1e-2)  # different texts, different vectors
 
 
+def test_packaged_announces_one_off_embedding(
+    packaged, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A vocabulary that is not cached yet is announced once (the CLI prints it); the
+    second time it comes from the cache, silently and identical."""
+    said: list[str] = []
+    emb = PackagedEmbedder(notify=said.append)  # the fixture cached export and class names
+    assert said == []
+    monkeypatch.setenv("RE0_CACHE_DIR", str(tmp_path))  # an empty text cache from here on
+    names = [f"object {i}" for i in range(120)]
+    first = emb.embed_texts(names)
+    assert len(said) == 1 and "120 names" in said[0] and "once" in said[0]
+    assert np.array_equal(emb.embed_texts(names), first) and len(said) == 1
+
+
 def test_packaged_on_crops_of_a_real_scan(packaged) -> None:
     color = Path(__file__).resolve().parents[2] / "shared" / "data" / "scene0470_00" / "color"
     files = sorted(color.glob("*.jpg"))[:2] if color.is_dir() else []

@@ -293,11 +293,15 @@ def cached(provider: Any, spec: str, no_cache: bool) -> Any:
 
 
 @functools.cache
-def load_embedder(spec: str) -> Any:
-    """``make_embedder`` once per process: a batch worker reuses it across scenes."""
+def load_embedder(spec: str, quiet: bool = False) -> Any:
+    """``make_embedder`` once per process: a batch worker reuses it across scenes. Unless
+    ``quiet``, its one-off steps (first run on a machine) are announced on stderr."""
     from re0.semantics.embedders import make_embedder
 
-    return make_embedder(spec)
+    def say(message: str) -> None:
+        print(f"re0: {message}", file=sys.stderr, flush=True)
+
+    return make_embedder(spec, notify=None if quiet else say)
 
 
 def semantics_outputs(
@@ -330,7 +334,7 @@ def run_segment(
     prepare_out_dir(out)
     vocab = make_vocab(cfg.vocab)  # before any work: a bad file fails at once
     t0 = time.perf_counter()
-    embedder = load_embedder(cfg.embedder)
+    embedder = load_embedder(cfg.embedder, bool(args.quiet))
     load_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     scene = open_scene(scene_dir, cfg.read, cfg.source)

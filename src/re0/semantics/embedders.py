@@ -25,7 +25,7 @@ import hashlib
 import json
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -240,6 +240,10 @@ class PackagedEmbedder:
         same vectors to ~1e-7), so a text query never imports sentence-transformers
         (~9 s); ``torch``: sentence-transformers. NumPy falls back to it when the model
         files do not load.
+    notify : callable or None
+        Called with a one-line message before each one-off step that fills a cache (the
+        ONNX export, embedding the class names or a vocabulary): the CLI prints it, so a
+        first run does not sit silent for ~15 s.
 
     Raises
     ------
@@ -262,6 +266,7 @@ class PackagedEmbedder:
         cache: bool = True,
         backend: str = "onnx",
         text_backend: str = "numpy",
+        notify: Callable[[str], None] | None = None,
     ) -> None:
         import importlib.util
 
@@ -293,6 +298,7 @@ class PackagedEmbedder:
         if text_backend not in ("numpy", "torch"):
             raise SceneError(f"packaged embedder text_backend {text_backend!r}: numpy or torch")
         self.text_backend = text_backend
+        self._notify = notify
         self._session: Any = None
         self.backend = "torch"
         if backend == "onnx":
@@ -379,6 +385,8 @@ class PackagedEmbedder:
         key = self._text_path(texts, self.text_backend)
         if use_cache and (hit := load_npy(key, (len(texts), self.dim))) is not None:
             return hit.astype(np.float32)  # a corrupt entry loads as None: recomputed
+        if use_cache and self._notify is not None and len(texts) >= 100:
+            self._notify(f"packaged embedder: embedding {len(texts)} names (once; cached after)")
         sentences = [t.format(x) for x in texts for t in self.templates]
         emb = self._encode(sentences).reshape(len(texts), len(self.templates), -1)
         arr = l2_normalise(emb.mean(axis=1))
@@ -405,6 +413,8 @@ class PackagedEmbedder:
         """An onnxruntime session of the classifier, exported once and cached; None on failure."""
 
         def export(tmp: Path) -> None:
+            if self._notify is not None:
+                self._notify("packaged embedder: exporting its classifier to ONNX (once)")
             import torch  # only on a cache miss
 
             dummy = torch.zeros(1, 3, self.image_size, self.image_size)
@@ -648,8 +658,10 @@ class ClipEmbedder:
         return l2_normalise(per.mean(axis=1))
 
 
-def make_embedder(spec: str) -> Embedder | None:
+def make_embedder(spec: str, notify: Callable[[str], None] | None = None) -> Embedder | None:
     """Build an embedder from ``--embedder``: ``packaged``, ``clip[:NAME_OR_DIR]`` or ``none``.
+
+    ``notify`` receives one-line messages before the packaged embedder's one-off steps.
 
     Returns
     -------
@@ -665,7 +677,7 @@ def make_embedder(spec: str) -> Embedder | None:
     if spec == "none":
         return None
     if spec == "packaged":
-        return PackagedEmbedder()
+        return PackagedEmbedder(notify=notify)
     if spec == "clip" or spec.startswith("clip:"):
         name = spec.split(":", 1)[1] if ":" in spec else DEFAULT_CLIP
         if not name:
