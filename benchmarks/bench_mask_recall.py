@@ -19,7 +19,7 @@ import argparse
 import sys
 
 import numpy as np
-from bench_quality import scene_dir
+from bench_quality import mask_provider, parse_sets, scene_dir
 
 
 def best_ious(gt: np.ndarray, pred: np.ndarray, min_frac: float) -> np.ndarray:
@@ -43,13 +43,10 @@ def main() -> int:
     ap.add_argument("--frame-step", type=int, default=10)
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     args = ap.parse_args()
-    import json
+    sam_fields = parse_sets(args.set)
 
-    sam_fields = {k: json.loads(v) for k, _, v in (s.partition("=") for s in args.set)}
-
-    from re0.masks.cache import CachedProvider
     from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
-    from re0.masks.providers import OracleProvider, make_provider
+    from re0.masks.providers import OracleProvider
     from re0.pipeline import predict_frames
     from re0.scene.scannet import ReadConfig, read_scannet
 
@@ -68,12 +65,7 @@ def main() -> int:
             continue
         sc = read_scannet(d, ReadConfig(frame_step=args.frame_step, min_frames=0))
         oracle = OracleProvider(sc)
-        if args.masks == "sam":
-            from re0.masks.sam import make_sam_provider
-
-            prov = CachedProvider(make_sam_provider(**sam_fields))
-        else:
-            prov = CachedProvider(make_provider(args.masks, sc))
+        prov = mask_provider(args.masks, sc, sam_fields)
         ious, split_ious, n_masks = [], [], []
         for frame, labels in predict_frames(sc, prov):
             gt = oracle(frame)

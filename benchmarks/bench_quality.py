@@ -33,6 +33,7 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
@@ -50,6 +51,24 @@ def scene_dir(name: str) -> Path | None:
         return d
     d = SHARED / name
     return d if d.is_dir() else None
+
+
+def parse_sets(items: list[str]) -> dict[str, object]:
+    """``--set KEY=VALUE`` arguments (VALUE is JSON) as a dict."""
+    return {k: json.loads(v) for k, _, v in (item.partition("=") for item in items)}
+
+
+def mask_provider(masks: str, sc: Any, sam_fields: dict[str, object]) -> Any:
+    """The provider of ``masks`` for a scene; ``sam`` with ``SamConfig`` overrides, through
+    the on-disk mask cache (the others are cheap)."""
+    from re0.masks.cache import CachedProvider
+    from re0.masks.providers import make_provider
+
+    if masks == "sam":
+        from re0.masks.sam import make_sam_provider
+
+        return CachedProvider(make_sam_provider(**sam_fields))
+    return make_provider(masks, sc)
 
 
 VARIANTS = {
@@ -76,8 +95,6 @@ def run(
     from re0.evaluate.diagnostics import diagnose
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.lift.unions import union_masks
-    from re0.masks.cache import CachedProvider
-    from re0.masks.providers import make_provider
     from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
     from re0.scene.scannet import ReadConfig, read_scannet
 
@@ -91,12 +108,7 @@ def run(
         stage, name = key.split(".")
         setattr(getattr(cfg, stage), name, value)
     sc = read_scannet(scene, cfg.read)
-    if masks == "sam":
-        from re0.masks.sam import make_sam_provider
-
-        prov = CachedProvider(make_sam_provider(**sam_fields))
-    else:
-        prov = make_provider(masks, sc)
+    prov = mask_provider(masks, sc, sam_fields)
     t0 = time.perf_counter()
     res = segment(sc, prov, cfg, progress=False)
     secs = time.perf_counter() - t0
@@ -145,10 +157,7 @@ def main() -> int:
     args = ap.parse_args()
     # The reader says once per scene when --min-frames shrinks the step; the header says it.
     warnings.filterwarnings("ignore", message=".*frames: frame step")
-    overrides: dict[str, object] = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        overrides[key] = json.loads(value)
+    overrides = parse_sets(args.set)
     key_motion = None
     if args.key_motion:
         move, turn = (float(v) for v in args.key_motion.split(","))

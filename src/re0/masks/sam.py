@@ -500,9 +500,7 @@ class SamProvider:
     name = "sam"
 
     def __init__(self, config: SamConfig | None = None) -> None:
-        import onnxruntime as ort
-
-        from re0.models import model_path
+        from re0.models import cpu_session, model_path
 
         self.config = config or SamConfig()
         cfg = self.config
@@ -516,18 +514,10 @@ class SamProvider:
             :16
         ]
 
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = cfg.threads
-        so.inter_op_num_threads = 1
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        providers = ["CPUExecutionProvider"]
-        self._enc = ort.InferenceSession(str(enc), so, providers=providers)
+        self._enc = cpu_session(str(enc), cfg.threads)
         self._enc_in = self._enc.get_inputs()[0].name
         self._enc_out = self._enc.get_outputs()[0].name
-        self._dec = ort.InferenceSession(
-            build_window_decoder(dec.read_bytes()), so, providers=providers
-        )
+        self._dec = cpu_session(build_window_decoder(dec.read_bytes()), cfg.threads)
         self._dec_inputs = {i.name for i in self._dec.get_inputs()}
         self.origins = tile_origins(cfg.tile_size)
         self.stats = _Stats()
@@ -574,7 +564,7 @@ class SamProvider:
 
         # One BLAS thread while masks are made: the post-processing's products are small
         # (faster on one thread), and OpenBLAS's idle threads would otherwise spin on
-        # the cores the next onnxruntime run needs (0.84 -> 0.76 s/frame, same masks).
+        # the cores the next onnxruntime run needs (0.84 -> 0.72 s/frame, same masks).
         with threadpool_limits(limits=1, user_api="blas"):
             return self._predict_batch(frames)
 

@@ -131,20 +131,27 @@ def hidden_states(m: MiniLM, ids: np.ndarray, mask: np.ndarray, types: np.ndarra
 def sentence_embeddings(m: MiniLM, sentences: list[str], batch_size: int = 64) -> np.ndarray:
     """Unit sentence vectors ``(n, d)`` float32: mean of the token states over the
     attention mask, L2-normalised (sentence-transformers' Pooling + Normalize)."""
+    from re0.semantics.embedders import l2_normalise
+
     d = m.weights["embeddings.word_embeddings.weight"].shape[1]
     out = np.zeros((len(sentences), d), np.float32)
-    # Batches of similar length, as sentence-transformers sorts them: less padding.
-    lengths = [len(e.ids) for e in m.tokenizer.encode_batch(sentences, add_special_tokens=False)]
-    order = np.argsort(-np.asarray(lengths, np.int64), kind="stable")
+    if not sentences:
+        return out
+    # Tokenised once, padded (right) to the longest text; a batch then keeps only the
+    # columns up to its own longest text, which is what padding it alone would give.
+    enc = m.tokenizer.encode_batch(sentences)
+    ids = np.array([e.ids for e in enc], np.int64)
+    mask = np.array([e.attention_mask for e in enc], np.int64)
+    types = np.array([e.type_ids for e in enc], np.int64)
+    lengths = mask.sum(axis=1)
+    # Batches in input order (sorting by length would pad less, 7.4 -> 5.4 s for the
+    # 1000 class names, but moves the vectors by ~1e-7 from the cached ones).
     for start in range(0, len(sentences), batch_size):
-        rows = order[start : start + batch_size]
-        enc = m.tokenizer.encode_batch([sentences[i] for i in rows])
-        ids = np.array([e.ids for e in enc], np.int64)
-        mask = np.array([e.attention_mask for e in enc], np.int64)
-        types = np.array([e.type_ids for e in enc], np.int64)
-        h = hidden_states(m, ids, mask, types)
-        msk = mask[:, :, None].astype(np.float32)
+        rows = slice(start, start + batch_size)
+        t = int(lengths[rows].max())
+        bm = mask[rows, :t]
+        h = hidden_states(m, ids[rows, :t], bm, types[rows, :t])
+        msk = bm[:, :, None].astype(np.float32)
         pooled = (h * msk).sum(axis=1) / np.maximum(msk.sum(axis=1), 1e-9)
-        norm = np.linalg.norm(pooled, axis=1, keepdims=True)
-        out[rows] = pooled / np.maximum(norm, 1e-12)
+        out[rows] = l2_normalise(pooled)
     return out
