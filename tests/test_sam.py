@@ -202,3 +202,56 @@ def test_single_frame_call_and_cache_key(provider: sam.SamProvider) -> None:
     assert key.startswith("sam-")
     other = sam.SamProvider(sam.SamConfig(pred_iou_thresh=0.9))
     assert other.cache_key() != key
+
+
+def test_shared_prompt_independent_part_gives_identical_outputs() -> None:
+    """The once-per-call transformer start changes no bit of the decoder's outputs, for
+    any window and prompt batch, and it really removed the per-prompt projections."""
+    _models_or_skip()
+    import onnx
+    import onnxruntime as ort
+
+    from re0.masks import sam_decoder
+    from re0.models import model_path
+
+    raw = model_path("sam-decoder").read_bytes()
+    plain = sam_decoder.build_window_decoder(raw, share=False)
+    shared = sam_decoder.build_window_decoder(raw)
+    names = {n.name for n in onnx.load_from_string(shared).graph.node}
+    assert "/transformer/layers.0/cross_attn_token_to_image/k_proj/MatMul__b1" in names
+    assert "/transformer/layers.0/cross_attn_token_to_image/k_proj/MatMul" not in names
+    cpu = ["CPUExecutionProvider"]
+    sessions = [ort.InferenceSession(m, providers=cpu) for m in (plain, shared)]
+    rng = np.random.default_rng(3)
+    for (h, w), n in (((21, 28), 1), ((21, 28), 7), ((16, 24), 20)):
+        lay = sam.TileLayout(0, 0, 16 * h, 16 * w, 16 * h, 16 * w, 1.0, 1.0)
+        feeds = {
+            "image_embeddings": (0.3 * rng.standard_normal((1, 256, h, w))).astype(np.float32),
+            "point_coords": np.concatenate(
+                [rng.uniform(0, 16 * w, (n, 1, 2)), np.zeros((n, 1, 2))], axis=1
+            ).astype(np.float32),
+            "point_labels": np.tile(np.array([[1.0, -1.0]], np.float32), (n, 1)),
+            "mask_input": np.zeros((1, 1, 4 * h, 4 * w), np.float32),
+            "has_mask_input": np.zeros(1, np.float32),
+            "pe_grid": sam.pe_grid(lay),
+        }
+        a, b = (s.run(["all_masks", "all_iou"], feeds) for s in sessions)
+        assert a[0].shape == (n, 4, 4 * h, 4 * w)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_share_pass_leaves_a_graph_without_repeats_alone() -> None:
+    from onnx import TensorProto, helper
+
+    from re0.masks.sam_decoder import share_prompt_independent
+
+    g = helper.make_graph(
+        [helper.make_node("Relu", ["point_coords"], ["y"])],
+        "plain",
+        [helper.make_tensor_value_info("point_coords", TensorProto.FLOAT, [1, 2])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2])],
+    )
+    m = helper.make_model(g)
+    assert share_prompt_independent(m) == 0
+    assert [n.op_type for n in m.graph.node] == ["Relu"]

@@ -40,6 +40,7 @@ import numpy as np
 from PIL import Image
 from scipy import ndimage
 
+from re0.masks.sam_decoder import build_window_decoder
 from re0.scene.types import Frame, SceneError
 
 #: SAM's pixel normalisation (on 0..255 RGB).
@@ -349,111 +350,6 @@ def paint_labels(masks: np.ndarray, min_area: int) -> np.ndarray:
     remap = np.zeros(len(order) + 1, dtype=np.int32)
     remap[alive] = np.arange(1, int(alive.sum()) + 1, dtype=np.int32)
     return remap[labels]
-
-
-# ---------------------------------------------------------------------- decoder surgery
-
-
-def _tensor_dims(t: Any) -> tuple[int, ...]:
-    return tuple(int(d) for d in t.dims)
-
-
-def build_window_decoder(model_bytes: bytes) -> bytes:
-    """Edit a SAM ONNX decoder so it runs on embedding windows and prompt batches.
-
-    Three changes, none to the weights:
-
-    - the constant 64 x 64 x 2 dense positional grid becomes the input ``pe_grid``, so
-      ``image_embeddings`` may be any ``h x w`` window (the decoder's reshapes follow the
-      embedding's shape);
-    - the batch dimension of the prompt inputs is made symbolic (the traced graph already
-      repeats the embedding per prompt);
-    - the outputs become ``all_masks`` (B x 4 x 4h x 4w low-res logits of all mask
-      tokens) and ``all_iou`` (B x 4), tapped before the export's single-mask
-      selection; the upsampling to ``orig_im_size`` is pruned (done per tile instead).
-
-    Parameters
-    ----------
-    model_bytes : bytes
-        The serialized decoder (SAM's ``SamOnnxModel`` export, single- or multimask).
-
-    Returns
-    -------
-    bytes
-        The edited model.
-
-    Raises
-    ------
-    SceneError
-        If the graph lacks the expected structure.
-    """
-    import onnx
-    from onnx import TensorProto, helper
-
-    model = onnx.load_from_string(model_bytes)
-    g = model.graph
-    producer = {o: n for n in g.node for o in n.output}
-
-    grid_node = None
-    for n in g.node:
-        if (
-            n.op_type == "Constant"
-            and n.attribute
-            and _tensor_dims(n.attribute[0].t) == (64, 64, 2)
-        ):
-            grid_node = n
-            break
-    if grid_node is None:
-        raise SceneError("sam decoder: no 64x64x2 positional grid constant; not a SAM export")
-    grid_out = grid_node.output[0]
-    g.node.remove(grid_node)
-    g.node.insert(0, helper.make_node("Identity", ["pe_grid"], [grid_out], name="pe_grid_in"))
-    g.input.append(helper.make_tensor_value_info("pe_grid", TensorProto.FLOAT, ["h", "w", 2]))
-
-    argmax = [n for n in g.node if n.op_type == "ArgMax"]
-    if argmax:
-        # Single-mask export: score = iou + reweight * (num_points - 2.5); argmax picks
-        # a token. Tap the IoU head output and the Flatten input of the other Gather.
-        add = producer[argmax[0].input[0]]
-        iou_name = next(
-            i for i in add.input if producer.get(i) is not None and producer[i].op_type == "Gemm"
-        )
-        flat_inputs = [n.input[0] for n in g.node if n.op_type == "Flatten"]
-        masks_candidates = [i for i in flat_inputs if i != iou_name]
-        if len(masks_candidates) != 1:
-            raise SceneError("sam decoder: cannot find the multimask logits before selection")
-        masks_name = masks_candidates[0]
-    else:
-        masks_name, iou_name = "low_res_masks", "iou_predictions"
-
-    for inp in g.input:
-        dims = inp.type.tensor_type.shape.dim
-        if inp.name in ("point_coords", "point_labels", "image_embeddings", "mask_input"):
-            dims[0].dim_param = "B"
-        if inp.name == "image_embeddings":
-            dims[2].dim_param, dims[3].dim_param = "h", "w"
-        if inp.name == "mask_input":
-            dims[2].dim_param, dims[3].dim_param = "mh", "mw"
-    del g.value_info[:]
-    del g.output[:]
-    g.node.extend(
-        [
-            helper.make_node("Identity", [masks_name], ["all_masks"], name="all_masks_out"),
-            helper.make_node("Identity", [iou_name], ["all_iou"], name="all_iou_out"),
-        ]
-    )
-    g.output.extend(
-        [
-            helper.make_tensor_value_info("all_masks", TensorProto.FLOAT, None),
-            helper.make_tensor_value_info("all_iou", TensorProto.FLOAT, None),
-        ]
-    )
-    inputs = [i.name for i in g.input if i.name != "orig_im_size"]
-    # Prune what no longer feeds the outputs (the Resize to orig_im_size and its input).
-    from onnx.utils import Extractor
-
-    sub = Extractor(model).extract_model(inputs, ["all_masks", "all_iou"])
-    return bytes(sub.SerializeToString())
 
 
 # ------------------------------------------------------------------------- the provider
