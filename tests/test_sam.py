@@ -255,3 +255,25 @@ def test_share_pass_leaves_a_graph_without_repeats_alone() -> None:
     m = helper.make_model(g)
     assert share_prompt_independent(m) == 0
     assert [n.op_type for n in m.graph.node] == ["Relu"]
+
+
+def test_load_time_check_keeps_the_shared_graph_only_when_outputs_agree() -> None:
+    """For decoders other than the registry's, the shared graph is verified once."""
+    _models_or_skip()
+    import onnx
+    from onnx import numpy_helper
+
+    from re0.masks import sam_decoder
+    from re0.models import model_path
+
+    raw = model_path("sam-decoder").read_bytes()
+    checked = sam_decoder.build_window_decoder(raw, check=True)
+    plain = sam_decoder.build_window_decoder(raw, share=False)
+    assert any(n.name.endswith("__b1") for n in onnx.load_from_string(checked).graph.node)
+    assert sam_decoder.outputs_agree(plain, checked)
+    # A decoder with one weight changed gives other outputs: not accepted as the same.
+    m = onnx.load_from_string(plain)
+    w = next(i for i in m.graph.initializer if numpy_helper.to_array(i).size > 1000)
+    w.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(w) * 1.5, w.name))
+    assert not sam_decoder.outputs_agree(plain, m.SerializeToString())
+    assert not sam_decoder.outputs_agree(plain, b"not a model")

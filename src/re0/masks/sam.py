@@ -355,14 +355,6 @@ def paint_labels(masks: np.ndarray, min_area: int) -> np.ndarray:
 # ------------------------------------------------------------------------- the provider
 
 
-def _file_sha(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 @dataclass
 class _Stats:
     """Counters of the last :meth:`SamProvider.predict_batch` call (for benchmarks)."""
@@ -396,7 +388,7 @@ class SamProvider:
     name = "sam"
 
     def __init__(self, config: SamConfig | None = None) -> None:
-        from re0.models import cpu_session, model_path
+        from re0.models import MODELS, cpu_session, model_path, sha256_file
 
         self.config = config or SamConfig()
         cfg = self.config
@@ -406,14 +398,17 @@ class SamProvider:
             if not p.is_file():
                 raise SceneError(f"sam model file {p} not found")
         self.encoder_file, self.decoder_file = enc, dec
-        self._model_hash = hashlib.sha256((_file_sha(enc) + _file_sha(dec)).encode()).hexdigest()[
-            :16
-        ]
+        dec_sha = sha256_file(dec)
+        self._model_hash = hashlib.sha256((sha256_file(enc) + dec_sha).encode()).hexdigest()[:16]
+        # The decoder-sharing edit is tested on the registry's decoder; any other export
+        # is checked against the unshared graph once at load time.
+        known = {spec.sha256 for spec in MODELS if spec.name == "sam-decoder"}
 
         self._enc = cpu_session(str(enc), cfg.threads)
         self._enc_in = self._enc.get_inputs()[0].name
         self._enc_out = self._enc.get_outputs()[0].name
-        self._dec = cpu_session(build_window_decoder(dec.read_bytes()), cfg.threads)
+        window_decoder = build_window_decoder(dec.read_bytes(), check=dec_sha not in known)
+        self._dec = cpu_session(window_decoder, cfg.threads)
         self._dec_inputs = {i.name for i in self._dec.get_inputs()}
         self.origins = tile_origins(cfg.tile_size)
         self.stats = _Stats()

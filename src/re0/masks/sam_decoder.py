@@ -21,7 +21,7 @@ def _tensor_dims(t: Any) -> tuple[int, ...]:
     return tuple(int(d) for d in t.dims)
 
 
-def build_window_decoder(model_bytes: bytes, share: bool = True) -> bytes:
+def build_window_decoder(model_bytes: bytes, share: bool = True, check: bool = False) -> bytes:
     """Edit a SAM ONNX decoder so it runs on embedding windows and prompt batches.
 
     Three changes, none to the weights:
@@ -44,6 +44,10 @@ def build_window_decoder(model_bytes: bytes, share: bool = True) -> bytes:
     share : bool
         Apply :func:`share_prompt_independent` (same outputs, faster); ``False`` is
         for tests and comparisons.
+    check : bool
+        Run the shared and the plain graph on a small random input and keep the plain
+        one unless they agree (for exports other than the tested registry model, whose
+        structure the sharing pass has not seen).
 
     Returns
     -------
@@ -116,14 +120,54 @@ def build_window_decoder(model_bytes: bytes, share: bool = True) -> bytes:
             helper.make_tensor_value_info("all_iou", TensorProto.FLOAT, None),
         ]
     )
-    if share:
-        share_prompt_independent(model)
     inputs = [i.name for i in g.input if i.name != "orig_im_size"]
-    # Prune what no longer feeds the outputs (the Resize to orig_im_size and its input).
+    # Prune what no longer feeds the outputs (the Resize to orig_im_size and its input;
+    # after sharing, the per-prompt copies of the shared nodes).
     from onnx.utils import Extractor
 
-    sub = Extractor(model).extract_model(inputs, ["all_masks", "all_iou"])
-    return bytes(sub.SerializeToString())
+    def pruned(m: Any) -> bytes:
+        sub = Extractor(m).extract_model(inputs, ["all_masks", "all_iou"])
+        return bytes(sub.SerializeToString())
+
+    if not share:
+        return pruned(model)
+    plain = onnx.ModelProto()
+    plain.CopyFrom(model)
+    share_prompt_independent(model)
+    shared = pruned(model)
+    if check and not outputs_agree(pruned(plain), shared):
+        return pruned(plain)
+    return shared
+
+
+def outputs_agree(a: bytes, b: bytes, atol: float = 1e-4) -> bool:
+    """Whether two window decoders give the same outputs on a small random input
+    (3 prompts, a 4 x 5 window); an error in either counts as disagreement."""
+    import numpy as np
+    import onnxruntime as ort
+
+    rng = np.random.default_rng(0)
+    h, w, n = 4, 5, 3
+    feeds = {
+        "image_embeddings": (0.3 * rng.standard_normal((1, 256, h, w))).astype(np.float32),
+        "point_coords": rng.uniform(0, 16 * min(h, w), (n, 2, 2)).astype(np.float32),
+        "point_labels": np.tile(np.array([[1.0, -1.0]], np.float32), (n, 1)),
+        "mask_input": np.zeros((1, 1, 4 * h, 4 * w), np.float32),
+        "has_mask_input": np.zeros(1, np.float32),
+        "pe_grid": rng.uniform(0, 1, (h, w, 2)).astype(np.float32),
+    }
+    try:
+        outs = []
+        for m in (a, b):
+            sess = ort.InferenceSession(m, providers=["CPUExecutionProvider"])
+            names = {i.name for i in sess.get_inputs()}
+            fed = {k: v for k, v in feeds.items() if k in names}
+            outs.append(sess.run(["all_masks", "all_iou"], fed))
+    except Exception:  # noqa: BLE001 - any failure of the edited graph means "do not use it"
+        return False
+    return all(
+        x.shape == y.shape and np.allclose(x, y, atol=atol) for x, y in zip(*outs, strict=True)
+    )
 
 
 def share_prompt_independent(model: Any) -> int:
@@ -153,7 +197,8 @@ def share_prompt_independent(model: Any) -> int:
         How many tensors were shared (0: the graph has no repeated embedding, nothing
         changed).
     """
-    from onnx import NodeProto, helper
+    import numpy as np
+    from onnx import NodeProto, helper, numpy_helper
 
     g = model.graph
     consts = {i.name for i in g.initializer}
@@ -181,7 +226,12 @@ def share_prompt_independent(model: Any) -> int:
     def feeds_prompts(t: str) -> list[Any]:
         return [c for c in consumers.get(t, []) if any(o in dep for o in c.output)]
 
-    front = [t for t in below if t not in dep and t not in shapey and feeds_prompts(t)]
+    front = [
+        t
+        for n in g.node
+        for t in n.output
+        if t in below and t not in dep and t not in shapey and feeds_prompts(t)
+    ]
     if not front:
         return 0
     clone: set[str] = set()
@@ -207,7 +257,18 @@ def share_prompt_independent(model: Any) -> int:
             c.output.extend(ren.get(o, o) for o in n.output)
         c.name = n.name + "__b1"
         after.setdefault(n.output[0], []).append(c)
-    first = [helper.make_node("Shape", ["point_coords"], ["__batch"], start=0, end=1)]
+    # Shape + Slice rather than Shape's start/end attributes (opset 15), so that older
+    # exports (opset 11+) take the edit too.
+    g.initializer.extend(
+        [
+            numpy_helper.from_array(np.array([v], dtype=np.int64), name)
+            for name, v in (("__zero", 0), ("__one", 1), ("__end", np.iinfo(np.int64).max))
+        ]
+    )
+    first = [
+        helper.make_node("Shape", ["point_coords"], ["__coords_shape"]),
+        helper.make_node("Slice", ["__coords_shape", "__zero", "__one"], ["__batch"]),
+    ]
     for t in front:
         users = feeds_prompts(t)
         src = ren[t]
@@ -216,7 +277,8 @@ def share_prompt_independent(model: Any) -> int:
             src = t + "__bB"
             after[producer[t].output[0]].extend(
                 [
-                    helper.make_node("Shape", [ren[t]], [t + "__rest"], start=1),
+                    helper.make_node("Shape", [ren[t]], [t + "__shape"]),
+                    helper.make_node("Slice", [t + "__shape", "__one", "__end"], [t + "__rest"]),
                     helper.make_node("Concat", ["__batch", t + "__rest"], [t + "__to"], axis=0),
                     helper.make_node("Expand", [ren[t], t + "__to"], [src]),
                 ]
