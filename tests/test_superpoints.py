@@ -163,3 +163,21 @@ def test_pipeline_smooths_on_the_shipped_segments(tmp_path: Path) -> None:
     left = np.bincount(with_segs[x < -0.2]).argmax()
     assert (with_segs[strip] == left).all()
     assert (without[strip] != np.bincount(without[x < -0.2]).argmax()).all()
+
+
+def test_a_cloud_too_noisy_to_be_flat_is_not_built_into_a_graph() -> None:
+    """Thick, noisy surfaces (a fused cloud) fail the flatness test almost everywhere:
+    superpoints are then single points, unless min_flat_frac is 0."""
+    from scipy.spatial import cKDTree
+
+    from re0.lift.superpoints import flat_share
+
+    pts, cols, _ = floor_and_wall()
+    noisy = (pts + np.random.default_rng(1).normal(0, 0.01, pts.shape)).astype(np.float32)
+    cfg = SuperpointConfig(flat_sample=500)
+    assert flat_share(pts, cKDTree(pts), cfg) > 0.8
+    assert flat_share(noisy, cKDTree(noisy), cfg) < cfg.min_flat_frac
+    np.testing.assert_array_equal(superpoints(noisy, cols, cfg), np.arange(len(pts)))
+    built = superpoints(noisy, cols, SuperpointConfig(min_flat_frac=0.0))
+    assert np.unique(built).size < len(pts)  # the few flat points still join
+    assert np.unique(superpoints(pts, cols, cfg)).size < 20

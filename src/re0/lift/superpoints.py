@@ -21,6 +21,7 @@ import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -61,6 +62,18 @@ class SuperpointConfig:
     max_color_diff: float = 0.05
     """RGB distance in [0, 1] units (Euclidean over the three channels): neighbours whose
     colours differ more are not joined (a picture on a wall, a rug on the floor)."""
+
+    min_flat_frac: float = 0.1
+    """Build the graph only when at least this share of the cloud passes the flatness
+    test (``max_curvature``), estimated on ``flat_sample`` points; otherwise every point
+    is its own superpoint (smoothing then changes nothing). On a cloud fused from depth
+    frames, registration error leaves surfaces centimetres thick and few points pass
+    (2.5 % on scene0378_00, against 66 % on scene0470_00's mesh and 84-87 % on the
+    synthetic rooms): the graph would join almost nothing, and cost 2.3 s there. 0 always
+    builds."""
+
+    flat_sample: int = 20000
+    """Points (a fixed random sample) on which ``min_flat_frac`` is estimated."""
 
     keep_votes: int = 0
     """Points whose label won at least this many votes (frames that showed them on one
@@ -106,6 +119,26 @@ def estimate_normals(points: np.ndarray, neighbours: np.ndarray) -> tuple[np.nda
     return vecs[:, :, 0].astype(np.float32), variation.astype(np.float32)
 
 
+def flat_share(points: np.ndarray, tree: Any, config: SuperpointConfig) -> float:
+    """Share of the cloud that passes the flatness test, on a fixed random sample.
+
+    Parameters
+    ----------
+    points : (N, 3) float32
+    tree : scipy.spatial.cKDTree
+        Built on ``points`` (reused for the graph when it is built).
+    config : SuperpointConfig
+        ``k``, ``max_curvature`` and ``flat_sample``.
+    """
+    n = int(points.shape[0])
+    k = int(min(config.k + 1, n))
+    # Seeded: the same cloud always gets the same decision (and cache entry).
+    sample = np.random.default_rng(0).choice(n, min(n, config.flat_sample), replace=False)
+    _, idx = tree.query(points[sample], k=k, workers=-1)
+    _, variation = estimate_normals(points, np.asarray(idx).reshape(len(sample), k))
+    return float(np.mean(variation <= config.max_curvature))
+
+
 def superpoints(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig) -> np.ndarray:
     """Superpoint id per point, (N,) int64, ids 0..S-1.
 
@@ -124,7 +157,10 @@ def superpoints(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig
         return np.arange(n, dtype=np.int64)
     k = int(min(config.k + 1, n))
     pts = np.asarray(points, np.float32)
-    dist, idx = cKDTree(pts).query(pts, k=k, workers=-1)
+    tree = cKDTree(pts)
+    if config.min_flat_frac > 0 and flat_share(pts, tree, config) < config.min_flat_frac:
+        return np.arange(n, dtype=np.int64)
+    dist, idx = tree.query(pts, k=k, workers=-1)
     dist = dist.reshape(n, k)
     idx = idx.reshape(n, k)
     normals, variation = estimate_normals(pts, idx)
@@ -213,7 +249,10 @@ def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointCon
         h.update(str(arr.shape).encode())
         h.update(np.ascontiguousarray(arr).tobytes())
     c = config
-    graph = (c.k, c.max_distance, c.max_normal_angle, c.max_curvature, c.max_color_diff)
+    graph: tuple[float, ...] = (c.k, c.max_distance, c.max_normal_angle, c.max_curvature)
+    graph += (c.max_color_diff,)
+    if c.min_flat_frac > 0:  # keys of clouds built before this setting stay valid at 0
+        graph += (c.min_flat_frac, c.flat_sample)
     h.update(repr((_GRAPH_VERSION, graph)).encode())
     return h.hexdigest()
 
