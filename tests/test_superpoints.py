@@ -181,3 +181,13 @@ def test_a_cloud_too_noisy_to_be_flat_is_not_built_into_a_graph() -> None:
     built = superpoints(noisy, cols, SuperpointConfig(min_flat_frac=0.0))
     assert np.unique(built).size < len(pts)  # the few flat points still join
     assert np.unique(superpoints(pts, cols, cfg)).size < 20
+
+
+def test_smoothing_single_point_superpoints_changes_nothing() -> None:
+    labels = np.array([0, 3, 3, 0, 5, 2])
+    out = smooth_labels(labels, np.arange(6), SuperpointConfig())
+    np.testing.assert_array_equal(out, labels)
+    # Ids with a gap are not singletons: [0, 0, 2] still smooths the pair.
+    cfg = SuperpointConfig(min_labelled=0.5)
+    out = smooth_labels(np.array([4, 0, 1]), np.array([0, 0, 2]), cfg)
+    np.testing.assert_array_equal(out, [4, 4, 1])

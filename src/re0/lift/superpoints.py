@@ -220,6 +220,9 @@ def smooth_labels(
         return out
     n_seg = int(segments.max()) + 1
     size = np.bincount(segments, minlength=n_seg)
+    if size.max() <= 1:
+        # Single-point superpoints (a cloud too noisy for the graph): nothing to smooth.
+        return out
     labelled = np.bincount(segments[has], minlength=n_seg)
     # Count (segment, label) pairs, then take each segment's most frequent label (ties:
     # the lower label), as the merge's frame table does for masks.
