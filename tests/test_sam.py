@@ -277,3 +277,30 @@ def test_load_time_check_keeps_the_shared_graph_only_when_outputs_agree() -> Non
     w.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(w) * 1.5, w.name))
     assert not sam_decoder.outputs_agree(plain, m.SerializeToString())
     assert not sam_decoder.outputs_agree(plain, b"not a model")
+
+
+def test_distinct_part_tokens_split_touching_objects_of_other_colours() -> None:
+    """The largest token is "left object + right object"; the smaller token is the left
+    one. Different colours: the smaller token is taken; one colour: the largest stays."""
+    a, b = 8, 10
+    left = np.zeros((a, b), bool)
+    left[:, :5] = True
+    whole = np.ones((a, b), bool)
+    tiny = np.zeros((a, b), bool)
+    tiny[:2, :2] = True
+    masks = np.stack([tiny, left, whole])[None].repeat(2, axis=0)  # two prompts
+    ok = np.array([[False, True, True], [False, True, True]])
+    largest = np.array([2, 2])
+    two = np.zeros((a, b, 3), np.float32)
+    two[:, :5] = (0.8, 0.1, 0.1)
+    two[:, 5:] = (0.1, 0.7, 0.2)
+    one = np.full((a, b, 3), 0.5, np.float32)
+    assert sam.distinct_part_tokens(masks, ok, largest, two, 0.13).tolist() == [1, 1]
+    assert sam.distinct_part_tokens(masks, ok, largest, one, 0.13).tolist() == [2, 2]
+    # A smaller token that fails the thresholds, or is nearly the same mask, is no part.
+    only_whole = np.array([[False, False, True], [False, False, True]])
+    assert sam.distinct_part_tokens(masks, only_whole, largest, two, 0.13).tolist() == [2, 2]
+    same = masks.copy()
+    same[:, 1] = whole
+    same[:, 1, 0, 0] = False
+    assert sam.distinct_part_tokens(same, ok, largest, two, 0.13).tolist() == [2, 2]

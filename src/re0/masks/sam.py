@@ -111,6 +111,13 @@ class SamConfig:
     max_mask_frac : float
         Mask tokens larger than this fraction of the frame are rejected (whole-image
         masks, "wall plus everything on it"); the point falls back to a finer token.
+    part_color_dist : float
+        With ``granularity="largest"``: when the largest passing token is the next
+        smaller passing token (mask IoU below 0.7 with it) plus a region whose mean
+        colour differs from the smaller token's by more than this (RGB distance, 0..1
+        per channel, on the decoder's low-resolution grid), the smaller token is taken:
+        two touching objects of different colours (two cabinets, a pillow on a bed, a
+        bag on a chair) do not become one mask. 0 = off.
     threads : int
         ONNX Runtime intra-op threads (2 = both cores here).
     """
@@ -132,6 +139,7 @@ class SamConfig:
     min_region_frac: float = 0.001
     min_mask_frac: float = 0.002
     max_mask_frac: float = 0.8
+    part_color_dist: float = 0.13
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -352,6 +360,63 @@ def paint_labels(masks: np.ndarray, min_area: int) -> np.ndarray:
     return remap[labels]
 
 
+def distinct_part_tokens(
+    masks: np.ndarray,
+    ok: np.ndarray,
+    largest: np.ndarray,
+    color: np.ndarray,
+    min_dist: float,
+    max_overlap: float = 0.7,
+) -> np.ndarray:
+    """Per prompt, the largest passing token, or the next smaller one where the rest of
+    the larger token differs from it in colour (see ``SamConfig.part_color_dist``).
+
+    Parameters
+    ----------
+    masks : (n, 3, a, b) bool
+        Low-resolution masks of the three multimask tokens (small to large).
+    ok : (n, 3) bool
+        Tokens that pass the thresholds.
+    largest : (n,) int
+        Index (0..2) of each prompt's largest passing token.
+    color : (a, b, 3) float
+        The frame's colour on the same grid, 0..1.
+    min_dist : float
+        RGB distance between the two regions' mean colours above which the smaller
+        token is taken.
+    max_overlap : float
+        A smaller token with mask IoU above this with the largest one is the same mask,
+        not a part of it.
+
+    Returns
+    -------
+    (n,) int
+        The chosen token index (0..2) per prompt.
+    """
+    n = masks.shape[0]
+    if n == 0:
+        return largest
+    m = masks.reshape(n, 3, -1).astype(np.float32)
+    c = color.reshape(-1, 3).astype(np.float32)
+    rows = np.arange(n)
+    area = m.sum(axis=2)  # (n, 3)
+    sums = m @ c  # (n, 3, 3): colour sums per token
+    big = m[rows, largest]  # (n, P)
+    inter = np.einsum("ntp,np->nt", m, big)
+    iou = inter / np.maximum(area + area[rows, largest][:, None] - inter, 1.0)
+    cand = ok & (np.arange(3)[None, :] < largest[:, None]) & (iou < max_overlap) & (area > 0)
+    small = np.argmax(np.where(cand, np.arange(1, 4)[None, :], 0), axis=1)
+    has = cand[rows, small]
+    # Mean colour of the smaller token, and of what the largest adds to it.
+    mean_small = sums[rows, small] / np.maximum(area[rows, small], 1.0)[:, None]
+    rest_area = area[rows, largest] - inter[rows, small]
+    rest_sum = sums[rows, largest] - (m[rows, small] * big) @ c
+    mean_rest = rest_sum / np.maximum(rest_area, 1.0)[:, None]
+    dist = np.linalg.norm(mean_small - mean_rest, axis=1)
+    switch = has & (rest_area > 0) & (dist > min_dist)
+    return np.where(switch, small, largest)
+
+
 # ------------------------------------------------------------------------- the provider
 
 
@@ -431,6 +496,8 @@ class SamProvider:
         cfg.pop("encoder_path")
         cfg.pop("decoder_path")
         cfg.pop("threads")  # does not change results
+        if not cfg["part_color_dist"]:
+            cfg.pop("part_color_dist")  # off: keys of masks made before the field stay valid
         blob = json.dumps(cfg, sort_keys=True)
         return f"sam-{self._model_hash}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -481,7 +548,7 @@ class SamProvider:
             self.stats.encoder_s += time.perf_counter() - t0
             self.stats.encoder_runs += 1
             for f, lay in zip(group, lays, strict=True):
-                out.append(self._masks_for_tile(emb, f.color.shape[:2], lay))
+                out.append(self._masks_for_tile(emb, f.color, lay))
         return out
 
     # ------------------------------------------------------------------ per tile
@@ -516,7 +583,11 @@ class SamProvider:
         return masks, iou
 
     def _select(
-        self, logits: np.ndarray, iou: np.ndarray, lay: TileLayout
+        self,
+        logits: np.ndarray,
+        iou: np.ndarray,
+        lay: TileLayout,
+        color_lr: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pick one mask token per prompt; returns (index into prompts, token) of accepted.
 
@@ -524,7 +595,8 @@ class SamProvider:
         (token 0 is the single-mask output meant for several points; not used for one).
         A token covering more than ``max_mask_frac`` of the frame counts as failing, so
         a point on a blackboard whose largest token is "the whole wall" falls back to
-        the blackboard.
+        the blackboard. ``color_lr`` (the frame on the low-resolution grid) enables
+        ``part_color_dist``.
         """
         cfg = self.config
         multi = logits[:, 1:]
@@ -539,17 +611,27 @@ class SamProvider:
         else:
             rank = np.where(ok, iou[:, 1:] + 1.0, 0.0)
         best = np.argmax(rank, axis=1)
+        if cfg.granularity == "largest" and cfg.part_color_dist > 0 and color_lr is not None:
+            best = distinct_part_tokens(
+                valid > cfg.mask_threshold, ok, best, color_lr, cfg.part_color_dist
+            )
         keep = ok[np.arange(len(best)), best]
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1
 
-    def _masks_for_tile(
-        self, emb: np.ndarray, shape: tuple[int, int], lay: TileLayout
-    ) -> np.ndarray:
+    def _masks_for_tile(self, emb: np.ndarray, color: np.ndarray, lay: TileLayout) -> np.ndarray:
         import time
 
         cfg = self.config
+        shape = (int(color.shape[0]), int(color.shape[1]))
         h, w = shape
+        color_lr = None
+        if cfg.part_color_dist > 0:
+            # The frame on the decoder's low-resolution grid (one cell = 4 input pixels).
+            lr = Image.fromarray(np.ascontiguousarray(color, dtype=np.uint8)).resize(
+                (max(1, lay.rw // 4), max(1, lay.rh // 4)), Image.Resampling.BILINEAR
+            )
+            color_lr = np.asarray(lr, dtype=np.float32) / 255.0
         gy, gx = lay.y0 // PATCH, lay.x0 // PATCH
         window = np.ascontiguousarray(
             emb[:, :, gy : gy + lay.th // PATCH, gx : gx + lay.tw // PATCH]
@@ -568,7 +650,7 @@ class SamProvider:
             pending[todo] = False
             logits, iou = self._decode(window, grid, to_input_coords(points[todo], lay))
             t0 = time.perf_counter()
-            sel, tok = self._select(logits, iou, lay)
+            sel, tok = self._select(logits, iou, lay, color_lr)
             if len(sel):
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
                 stab = stability_scores(
