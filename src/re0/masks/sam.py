@@ -21,9 +21,10 @@ How a frame becomes a label image (details and measurements in ``docs/masks.md``
    that fall inside an accepted mask are skipped.
 4. **Keep / dedup / clean.** Per point, the largest-granularity mask token that passes
    the predicted-IoU and stability thresholds is taken (whole objects rather than
-   parts); masks are upsampled to the frame, small islands removed and small holes
-   filled, near-duplicates dropped by mask IoU, and masks lying mostly inside a larger
-   kept mask (parts of it) dropped.
+   parts), or the next smaller one where the larger adds a region of clearly other
+   colour (two touching objects); masks are upsampled to the frame, small islands
+   removed and small holes filled, near-duplicates dropped by mask IoU, and masks lying
+   mostly inside a larger kept mask (parts of it) dropped.
 5. **Paint** large to small, so a small object on a big surface stays visible.
 """
 
