@@ -51,6 +51,6 @@ def test_sam_masks_end_to_end(room: Path, tmp_path: Path) -> None:
     if not all(m["sha_ok"] for m in list_models()):
         pytest.skip("SAM models not fetched (run `re0 models --fetch`)")
     # The mask issue's bar, with the real model (no mask cache, so it really runs).
-    # Measured (README): AP50 0.750; the paper's 3D rule on the same masks 0.264.
+    # Measured (README, as shipped): AP50 0.883; the paper's 3D rule on the same masks 0.358.
     res = _segment_eval(room, tmp_path, "--masks", "sam", "--no-cache")
     assert res["AP50"] >= 0.70
