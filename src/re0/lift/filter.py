@@ -92,9 +92,10 @@ def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np
     has = labels > 0
     if radius <= 0 or has.all() or not has.any():
         return out
-    # An unbalanced, non-compact tree builds in half the time and queries faster here
-    # (0.11 + 0.07 -> 0.05 + 0.045 s on scene0378_00); nearest neighbours are the same.
-    tree = cKDTree(points[has], balanced_tree=False, compact_nodes=False)
+    # An unbalanced, non-compact tree with 32-point leaves builds in half the time and
+    # queries faster here (0.11 + 0.07 -> 0.085 s in all on scene0378_00); nearest
+    # neighbours are the same.
+    tree = cKDTree(points[has], leafsize=32, balanced_tree=False, compact_nodes=False)
     dist, idx = tree.query(points[~has], k=1, distance_upper_bound=radius, workers=-1)
     found = np.isfinite(dist)
     src = np.flatnonzero(has)
