@@ -106,28 +106,28 @@ def _spec(name: str) -> ModelSpec:
     raise KeyError(name)
 
 
-def _verified(path: Path, spec: ModelSpec) -> bool:
-    """True if ``path`` exists and has the pinned digest.
-
-    The digest is memoised in a side file keyed by size and mtime, so listing models
-    or building a provider does not re-hash 44 MB each time.
-    """
-    if not path.is_file():
-        return False
+def file_digest(path: Path) -> str:
+    """Hex sha256 of a file, memoised in a side file (``NAME.sha256``) keyed by the file's
+    size and mtime, so listing models or building a provider does not re-hash 44 MB
+    each time (46 ms here). A read-only folder works too, just without the memo."""
     st = path.stat()
     stamp = path.with_name(path.name + ".sha256")
     tag = f"{st.st_size} {st.st_mtime_ns}"
     try:
         cached_tag, digest = stamp.read_text().strip().rsplit(" ", 1)
         if cached_tag == tag:
-            return digest == spec.sha256
+            return digest
     except (OSError, ValueError):
         pass
     digest = sha256_file(path)
-    # A read-only model dir still works, just without the memo.
     with contextlib.suppress(OSError):
         stamp.write_text(f"{tag} {digest}\n")
-    return digest == spec.sha256
+    return digest
+
+
+def _verified(path: Path, spec: ModelSpec) -> bool:
+    """True if ``path`` exists and has the pinned digest (memoised: :func:`file_digest`)."""
+    return path.is_file() and file_digest(path) == spec.sha256
 
 
 def list_models(dest: Path | None = None) -> list[dict[str, object]]:
@@ -267,6 +267,22 @@ def _format_table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
+def cpu_session(model: str | bytes, threads: int) -> Any:
+    """An onnxruntime CPU session of a model file path or serialized model, as every
+    model here runs: ``threads`` intra-op threads, graph optimisations on, and idle
+    threads that sleep instead of spinning. On two cores a spinning pool busy-waits on
+    the core that NumPy needs between runs (SAM post-processing, crop resizing): SAM
+    went from 1.03 to 0.84 s/frame with the same masks when it stopped."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m re0.models [list|fetch]``."""
     args = sys.argv[1:] if argv is None else argv
@@ -289,19 +305,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
-
-
-def cpu_session(model: str | bytes, threads: int) -> Any:
-    """An onnxruntime CPU session of a model file path or serialized model, as every
-    model here runs: ``threads`` intra-op threads, graph optimisations on, and idle
-    threads that sleep instead of spinning. On two cores a spinning pool busy-waits on
-    the core that NumPy needs between runs (SAM post-processing, crop resizing): SAM
-    went from 1.03 to 0.84 s/frame with the same masks when it stopped."""
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])

@@ -252,8 +252,13 @@ def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointCon
         h.update(str(arr.shape).encode())
         h.update(np.ascontiguousarray(arr).tobytes())
     c = config
-    graph: tuple[float, ...] = (c.k, c.max_distance, c.max_normal_angle, c.max_curvature)
-    graph += (c.max_color_diff,)
+    graph: tuple[float, ...] = (
+        c.k,
+        c.max_distance,
+        c.max_normal_angle,
+        c.max_curvature,
+        c.max_color_diff,
+    )
     if c.min_flat_frac > 0:  # keys of clouds built before this setting stay valid at 0
         graph += (c.min_flat_frac, c.flat_sample)
     h.update(repr((_GRAPH_VERSION, graph)).encode())

@@ -454,7 +454,7 @@ class SamProvider:
     name = "sam"
 
     def __init__(self, config: SamConfig | None = None) -> None:
-        from re0.models import MODELS, cpu_session, model_path, sha256_file
+        from re0.models import MODELS, cpu_session, file_digest, model_path, sha256_file
 
         self.config = config or SamConfig()
         cfg = self.config
@@ -464,8 +464,11 @@ class SamProvider:
             if not p.is_file():
                 raise SceneError(f"sam model file {p} not found")
         self.encoder_file, self.decoder_file = enc, dec
-        dec_sha = sha256_file(dec)
-        self._model_hash = hashlib.sha256((sha256_file(enc) + dec_sha).encode()).hexdigest()[:16]
+        # Registry files have a memoised digest; a user's own export is hashed afresh
+        # (no side file written into their folder).
+        enc_sha = sha256_file(enc) if cfg.encoder_path else file_digest(enc)
+        dec_sha = sha256_file(dec) if cfg.decoder_path else file_digest(dec)
+        self._model_hash = hashlib.sha256((enc_sha + dec_sha).encode()).hexdigest()[:16]
         # The decoder-sharing edit is tested on the registry's decoder; any other export
         # is checked against the unshared graph once at load time.
         known = {spec.sha256 for spec in MODELS if spec.name == "sam-decoder"}
@@ -602,8 +605,8 @@ class SamProvider:
         cfg = self.config
         multi = logits[:, 1:]
         stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
-        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)]
-        frac = (valid > cfg.mask_threshold).mean(axis=(-2, -1))
+        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
+        frac = valid.mean(axis=(-2, -1))
         ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
         ok &= frac <= cfg.max_mask_frac
         if cfg.granularity == "largest":
@@ -613,9 +616,7 @@ class SamProvider:
             rank = np.where(ok, iou[:, 1:] + 1.0, 0.0)
         best = np.argmax(rank, axis=1)
         if cfg.granularity == "largest" and cfg.part_color_dist > 0 and color_lr is not None:
-            best = distinct_part_tokens(
-                valid > cfg.mask_threshold, ok, best, color_lr, cfg.part_color_dist
-            )
+            best = distinct_part_tokens(valid, ok, best, color_lr, cfg.part_color_dist)
         keep = ok[np.arange(len(best)), best]
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1

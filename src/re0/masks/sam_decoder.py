@@ -131,13 +131,10 @@ def build_window_decoder(model_bytes: bytes, share: bool = True, check: bool = F
 
     if not share:
         return pruned(model)
-    plain = onnx.ModelProto()
-    plain.CopyFrom(model)
+    plain = pruned(model) if check else b""  # before the in-place edit
     share_prompt_independent(model)
     shared = pruned(model)
-    if check and not outputs_agree(pruned(plain), shared):
-        return pruned(plain)
-    return shared
+    return plain if check and not outputs_agree(plain, shared) else shared
 
 
 def outputs_agree(a: bytes, b: bytes, atol: float = 1e-4) -> bool:
