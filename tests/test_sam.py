@@ -304,3 +304,39 @@ def test_distinct_part_tokens_split_touching_objects_of_other_colours() -> None:
     same[:, 1] = whole
     same[:, 1, 0, 0] = False
     assert sam.distinct_part_tokens(same, ok, largest, two, 0.13).tolist() == [2, 2]
+
+
+def test_resolve_keeps_an_object_on_a_surface_but_drops_a_part() -> None:
+    """A grey table mask holds a red box and a grey patch (both wholly inside it).
+    The part rule drops both; the colour rule keeps the box, painted over the table, and
+    still drops the patch (same colour) and a big red region (a large share of the table:
+    a part of other colour, like bedding on a bed)."""
+    h, w = 60, 80
+    color = np.full((h, w, 3), 120, np.uint8)
+    table = np.zeros((h, w), bool)
+    table[5:30, 5:45] = True  # 1000 px, < part_max_frac of the frame
+    box = np.zeros((h, w), bool)
+    box[10:16, 10:18] = True  # 48 px, red
+    color[box] = (200, 30, 30)
+    patch = np.zeros((h, w), bool)
+    patch[20:26, 30:38] = True  # 48 px, table-coloured
+    big = np.zeros((h, w), bool)
+    big[5:30, 5:25] = True  # half the table
+    masks = [table, box, patch]
+    scores = [0.9, 0.9, 0.9]
+    off = sam.SamConfig(part_keep_color_dist=0.0)
+    on = sam.SamConfig(part_keep_color_dist=0.13, part_keep_max_share=0.3)
+    lab_off = sam.resolve_masks(masks, scores, color, off, 10)
+    assert np.unique(lab_off).tolist() == [0, 1]  # box and patch are parts of the table
+    lab_on = sam.resolve_masks(masks, scores, color, on, 10)
+    assert np.unique(lab_on).tolist() == [0, 1, 2]
+    assert (lab_on[box] == 2).all() and (lab_on[table & ~box] == 1).all()
+    # A large differently coloured region of the table stays a part.
+    color_big = color.copy()
+    color_big[big] = (200, 30, 30)
+    lab_big = sam.resolve_masks([table, big], [0.9, 0.9], color_big, on, 10)
+    assert np.unique(lab_big).tolist() == [0, 1]
+    wide = sam.SamConfig(part_keep_color_dist=0.13, part_keep_max_share=0.6)
+    assert np.unique(sam.resolve_masks([table, big], [0.9, 0.9], color_big, wide, 10)).size == 3
+    d = sam.colour_distinct(np.stack(masks), *sam.mask_overlaps(np.stack(masks)), color, 0.13, 0.3)
+    assert d[1, 0] and not d[2, 0] and not d[0, 1]

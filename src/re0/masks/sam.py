@@ -24,7 +24,8 @@ How a frame becomes a label image (details and measurements in ``docs/masks.md``
    parts), or the next smaller one where the larger adds a region of clearly other
    colour (two touching objects); masks are upsampled to the frame, small islands
    removed and small holes filled, near-duplicates dropped by mask IoU, and masks lying
-   mostly inside a larger kept mask (parts of it) dropped.
+   mostly inside a larger kept mask (parts of it) dropped, unless small next to it and
+   of clearly other colour (a box on a table, a pillow on a bed: objects on it).
 5. **Paint** large to small, so a small object on a big surface stays visible.
 """
 
@@ -119,6 +120,17 @@ class SamConfig:
         per channel, on the decoder's low-resolution grid), the smaller token is taken:
         two touching objects of different colours (two cabinets, a pillow on a bed, a
         bag on a chair) do not become one mask. 0 = off.
+    part_keep_color_dist : float
+        A mask inside a larger kept mask (``part_thresh``) is kept all the same when its
+        mean colour differs from the rest of the larger mask by more than this (RGB
+        distance, 0..1 per channel): a box on a table, a pillow on a bed are objects on
+        it, not parts of it; painted small over large, both stay visible. 0 = off (every
+        such mask is a part).
+    part_keep_max_share : float
+        ``part_keep_color_dist`` keeps only masks at most this share of the larger
+        mask's area: objects on a surface are small next to it, while the differently
+        coloured parts of one object (bedding on a bed frame, a seat on a chair) are
+        a large share of it.
     threads : int
         ONNX Runtime intra-op threads (2 = both cores here).
     """
@@ -141,6 +153,8 @@ class SamConfig:
     min_mask_frac: float = 0.002
     max_mask_frac: float = 0.8
     part_color_dist: float = 0.13
+    part_keep_color_dist: float = 0.13
+    part_keep_max_share: float = 0.3
     threads: int = 2
 
     def __post_init__(self) -> None:
@@ -500,8 +514,11 @@ class SamProvider:
         cfg.pop("encoder_path")
         cfg.pop("decoder_path")
         cfg.pop("threads")  # does not change results
-        if not cfg["part_color_dist"]:
-            cfg.pop("part_color_dist")  # off: keys of masks made before the field stay valid
+        for name in ("part_color_dist", "part_keep_color_dist"):
+            if not cfg[name]:
+                cfg.pop(name)  # off: keys of masks made before the field stay valid
+        if not cfg.get("part_keep_color_dist"):
+            cfg.pop("part_keep_max_share")
         blob = json.dumps(cfg, sort_keys=True)
         return f"sam-{self._model_hash}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -674,7 +691,7 @@ class SamProvider:
                 pending &= ~covered[py, px]
             self.stats.post_s += time.perf_counter() - t0
         t0 = time.perf_counter()
-        labels = self._resolve(kept_masks, kept_scores, shape, min_mask)
+        labels = self._resolve(kept_masks, kept_scores, color, min_mask)
         self.stats.post_s += time.perf_counter() - t0
         return labels
 
@@ -682,34 +699,110 @@ class SamProvider:
         self,
         masks_list: list[np.ndarray],
         scores_list: list[float],
-        shape: tuple[int, int],
+        color: np.ndarray,
         min_mask: int,
     ) -> np.ndarray:
-        """Drop duplicates and parts, then paint (see :func:`paint_labels`)."""
-        cfg = self.config
-        if not masks_list:
-            return np.zeros(shape, dtype=np.int32)
-        masks = np.stack(masks_list)
-        scores = np.asarray(scores_list)
-        inter, area = mask_overlaps(masks)
-        union = area[:, None] + area[None, :] - inter
-        iou = inter / np.maximum(union, 1.0)
-        # Greedy dedup by score (loop over masks, not pixels).
-        keep: list[int] = []
-        for i in np.argsort(-scores, kind="stable"):
-            if all(iou[i, j] <= cfg.mask_nms_thresh for j in keep):
-                keep.append(int(i))
-        # Parts: visit large to small; a mask mostly inside one larger kept mask goes.
-        final: list[int] = []
-        hosts: list[int] = []  # kept masks small enough to absorb parts
-        max_host = cfg.part_max_frac * shape[0] * shape[1]
-        for i in sorted(keep, key=lambda k: -area[k]):
-            inside = inter[i, hosts] / max(area[i], 1.0) if hosts else np.zeros(0)
-            if not (inside >= cfg.part_thresh).any():
-                final.append(i)
-                if area[i] <= max_host:
-                    hosts.append(i)
-        return paint_labels(masks[final], min_mask)
+        return resolve_masks(masks_list, scores_list, color, self.config, min_mask)
+
+
+def colour_distinct(
+    masks: np.ndarray,
+    inter: np.ndarray,
+    area: np.ndarray,
+    color: np.ndarray,
+    min_dist: float,
+    max_share: float,
+) -> np.ndarray:
+    """Which masks stand out in colour from the rest of a larger mask.
+
+    Parameters
+    ----------
+    masks : (n, H, W) bool
+    inter, area : (n, n) and (n,)
+        Their pairwise intersections and areas (:func:`mask_overlaps`).
+    color : (H, W, 3) uint8
+        The frame.
+    min_dist : float
+        RGB distance (0..1 per channel) between mask i's mean colour and that of mask j
+        minus i, above which i is distinct from j.
+    max_share : float
+        ...and only when i has at most this share of j's area.
+
+    Returns
+    -------
+    (n, n) bool
+        ``[i, j]``: mask i is an object on mask j rather than a part of it.
+    """
+    n = masks.shape[0]
+    flat = masks.reshape(n, -1).astype(np.float32)
+    c = color.reshape(-1, 3).astype(np.float32) / 255.0
+    sums = flat @ c  # (n, 3)
+    # Colour sums of the pairwise intersections, (n, n, 3): three GEMMs.
+    both = np.stack([(flat * c[:, k]) @ flat.T for k in range(3)], axis=2)
+    mean_i = sums / np.maximum(area, 1.0)[:, None]
+    rest = (sums[None, :, :] - both) / np.maximum(area[None, :] - inter, 1.0)[:, :, None]
+    far = np.linalg.norm(mean_i[:, None, :] - rest, axis=2) > min_dist
+    return far & (area[:, None] <= max_share * area[None, :])
+
+
+def resolve_masks(
+    masks_list: list[np.ndarray],
+    scores_list: list[float],
+    color: np.ndarray,
+    cfg: SamConfig,
+    min_mask: int,
+) -> np.ndarray:
+    """Drop duplicates and parts of one frame's accepted masks, then paint them.
+
+    Parameters
+    ----------
+    masks_list : list of (H, W) bool
+        Accepted masks, in the order found.
+    scores_list : list of float
+        Their scores (predicted IoU x stability); the higher wins a duplicate.
+    color : (H, W, 3) uint8
+        The frame (for ``part_keep_color_dist``).
+    cfg : SamConfig
+    min_mask : int
+        Pixels a painted label keeps at least (see :func:`paint_labels`).
+
+    Returns
+    -------
+    (H, W) int32
+        The label image.
+    """
+    shape = (int(color.shape[0]), int(color.shape[1]))
+    if not masks_list:
+        return np.zeros(shape, dtype=np.int32)
+    masks = np.stack(masks_list)
+    scores = np.asarray(scores_list)
+    inter, area = mask_overlaps(masks)
+    union = area[:, None] + area[None, :] - inter
+    iou = inter / np.maximum(union, 1.0)
+    # Greedy dedup by score (loop over masks, not pixels).
+    keep: list[int] = []
+    for i in np.argsort(-scores, kind="stable"):
+        if all(iou[i, j] <= cfg.mask_nms_thresh for j in keep):
+            keep.append(int(i))
+    distinct = None
+    if cfg.part_keep_color_dist > 0:
+        distinct = colour_distinct(
+            masks, inter, area, color, cfg.part_keep_color_dist, cfg.part_keep_max_share
+        )
+    # Parts: visit large to small; a mask mostly inside one larger kept mask goes,
+    # unless it is an object on that mask (other colour, small next to it).
+    final: list[int] = []
+    hosts: list[int] = []  # kept masks small enough to absorb parts
+    max_host = cfg.part_max_frac * shape[0] * shape[1]
+    for i in sorted(keep, key=lambda k: -area[k]):
+        is_part = inter[i, hosts] / max(area[i], 1.0) >= cfg.part_thresh
+        if distinct is not None:
+            is_part &= ~distinct[i, hosts]
+        if not is_part.any():
+            final.append(i)
+            if area[i] <= max_host:
+                hosts.append(i)
+    return paint_labels(masks[final], min_mask)
 
 
 def make_sam_provider(config: SamConfig | None = None, **overrides: Any) -> SamProvider:
