@@ -110,3 +110,18 @@ def test_paper_method_and_flag_switch_it_off() -> None:
     assert not SegmentConfig(method="paper").apply_method().planes.enabled
     args = build_parser().parse_args(["segment", "S", "--out", "O", "--no-planes"])
     assert not segment_config(args).planes.enabled
+
+
+def test_min_frames_flag_holds_for_both_methods() -> None:
+    """--method paper reads exactly every frame-step-th frame unless --min-frames is
+    given; given, it holds, so both methods can be timed on the same views."""
+    from re0.cli import build_parser, segment_config
+
+    def read_min(*extra: str) -> int:
+        args = build_parser().parse_args(["segment", "S", "--out", "O", *extra])
+        return int(segment_config(args).read.min_frames)
+
+    assert read_min() == 50
+    assert read_min("--method", "paper") == 0
+    assert read_min("--method", "paper", "--min-frames", "50") == 50
+    assert read_min("--min-frames", "0") == 0

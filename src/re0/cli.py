@@ -64,9 +64,10 @@ def add_frame_options(g: Any) -> None:
     g.add_argument(
         "--min-frames",
         type=int,
-        default=ReadConfig.min_frames,
+        default=None,
         metavar="N",
-        help=doc(ReadConfig, "min_frames"),
+        help=doc(ReadConfig, "min_frames")
+        + f" Default {ReadConfig.min_frames}; with --method paper 0 unless given.",
     )
     g.add_argument(
         "--key-motion",
@@ -221,13 +222,19 @@ def add_semantics_options(p: argparse.ArgumentParser) -> None:
                    help=doc(SegmentConfig, "confidence"))  # fmt: skip
 
 
+def _min_frames(args: argparse.Namespace) -> int:
+    """``--min-frames``, or the reader's default when it was not given."""
+    value = getattr(args, "min_frames", None)
+    return ReadConfig.min_frames if value is None else int(value)
+
+
 def segment_config(args: argparse.Namespace) -> Any:
     from re0.pipeline import SegmentConfig
 
     cfg = SegmentConfig(method=args.method)
     cfg.read = ReadConfig(
         frame_step=args.frame_step,
-        min_frames=getattr(args, "min_frames", ReadConfig.min_frames),
+        min_frames=_min_frames(args),
         size=tuple(args.size),
         ply=args.ply,
         key_motion=getattr(args, "key_motion", None),
@@ -254,6 +261,9 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.fusion.k_proj = args.k_proj
     cfg.fusion.k_scale = getattr(args, "k_scale", cfg.fusion.k_scale)
     cfg.apply_method()
+    if getattr(args, "min_frames", None) is not None:
+        # Given explicitly, it holds for --method paper too (the same views for both).
+        cfg.read.min_frames = args.min_frames
     if args.min_support is not None:
         cfg.merge.min_support = args.min_support
     if args.merge_ratio is not None:
@@ -470,7 +480,7 @@ def cmd_masks(args: argparse.Namespace) -> int:
 
     read = ReadConfig(
         frame_step=args.frame_step,
-        min_frames=args.min_frames,
+        min_frames=_min_frames(args),
         size=args.size,
         key_motion=args.key_motion,
     )
