@@ -338,5 +338,11 @@ def test_resolve_keeps_an_object_on_a_surface_but_drops_a_part() -> None:
     assert np.unique(lab_big).tolist() == [0, 1]
     wide = sam.SamConfig(part_keep_color_dist=0.13, part_keep_max_share=0.6)
     assert np.unique(sam.resolve_masks([table, big], [0.9, 0.9], color_big, wide, 10)).size == 3
-    d = sam.colour_distinct(np.stack(masks), *sam.mask_overlaps(np.stack(masks)), color, 0.13, 0.3)
-    assert d[1, 0] and not d[2, 0] and not d[0, 1]
+    # Per candidate pair (inner, host): the box differs from the rest of the table, the
+    # patch does not. (The table is no candidate inside the box: resolve_masks only asks
+    # about masks lying inside a larger one.)
+    stack = np.stack(masks)
+    area = sam.mask_overlaps(stack)[1]
+    d = sam.colour_distinct(stack, np.array([[1, 0], [2, 0]]), area, color, 0.13)
+    assert d.tolist() == [True, False]
+    assert sam.colour_distinct(stack, np.zeros((0, 2), int), area, color, 0.13).size == 0

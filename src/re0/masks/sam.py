@@ -514,11 +514,11 @@ class SamProvider:
         cfg.pop("encoder_path")
         cfg.pop("decoder_path")
         cfg.pop("threads")  # does not change results
-        for name in ("part_color_dist", "part_keep_color_dist"):
-            if not cfg[name]:
-                cfg.pop(name)  # off: keys of masks made before the field stay valid
-        if not cfg.get("part_keep_color_dist"):
-            cfg.pop("part_keep_max_share")
+        # Rules that are off leave no trace: keys of masks made before them stay valid.
+        if not cfg["part_keep_color_dist"]:
+            del cfg["part_keep_color_dist"], cfg["part_keep_max_share"]
+        if not cfg["part_color_dist"]:
+            del cfg["part_color_dist"]
         blob = json.dumps(cfg, sort_keys=True)
         return f"sam-{self._model_hash}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -691,58 +691,49 @@ class SamProvider:
                 pending &= ~covered[py, px]
             self.stats.post_s += time.perf_counter() - t0
         t0 = time.perf_counter()
-        labels = self._resolve(kept_masks, kept_scores, color, min_mask)
+        labels = resolve_masks(kept_masks, kept_scores, color, self.config, min_mask)
         self.stats.post_s += time.perf_counter() - t0
         return labels
 
-    def _resolve(
-        self,
-        masks_list: list[np.ndarray],
-        scores_list: list[float],
-        color: np.ndarray,
-        min_mask: int,
-    ) -> np.ndarray:
-        return resolve_masks(masks_list, scores_list, color, self.config, min_mask)
-
 
 def colour_distinct(
-    masks: np.ndarray,
-    inter: np.ndarray,
-    area: np.ndarray,
-    color: np.ndarray,
-    min_dist: float,
-    max_share: float,
+    masks: np.ndarray, pairs: np.ndarray, area: np.ndarray, color: np.ndarray, min_dist: float
 ) -> np.ndarray:
-    """Which masks stand out in colour from the rest of a larger mask.
+    """Whether mask i of each pair (i, j) differs in colour from the rest of mask j.
 
     Parameters
     ----------
     masks : (n, H, W) bool
-    inter, area : (n, n) and (n,)
-        Their pairwise intersections and areas (:func:`mask_overlaps`).
+    pairs : (m, 2) int
+        (i, j) index pairs, i inside j (the part rule's candidates).
+    area : (n,)
+        Mask areas (:func:`mask_overlaps`).
     color : (H, W, 3) uint8
         The frame.
     min_dist : float
         RGB distance (0..1 per channel) between mask i's mean colour and that of mask j
         minus i, above which i is distinct from j.
-    max_share : float
-        ...and only when i has at most this share of j's area.
 
     Returns
     -------
-    (n, n) bool
-        ``[i, j]``: mask i is an object on mask j rather than a part of it.
+    (m,) bool
     """
-    n = masks.shape[0]
-    flat = masks.reshape(n, -1).astype(np.float32)
+    if len(pairs) == 0:
+        return np.zeros(0, dtype=bool)
+    i, j = pairs[:, 0], pairs[:, 1]
     c = color.reshape(-1, 3).astype(np.float32) / 255.0
-    sums = flat @ c  # (n, 3)
-    # Colour sums of the pairwise intersections, (n, n, 3): three GEMMs.
-    both = np.stack([(flat * c[:, k]) @ flat.T for k in range(3)], axis=2)
-    mean_i = sums / np.maximum(area, 1.0)[:, None]
-    rest = (sums[None, :, :] - both) / np.maximum(area[None, :] - inter, 1.0)[:, :, None]
-    far = np.linalg.norm(mean_i[:, None, :] - rest, axis=2) > min_dist
-    return far & (area[:, None] <= max_share * area[None, :])
+    flat = masks.reshape(masks.shape[0], -1)
+    # Colour sums of the masks in a pair and of the pairs' intersections, as float32
+    # products (BLAS) over the candidate rows only, not over every pair of masks.
+    used, slot = np.unique(pairs, return_inverse=True)
+    sums = flat[used].astype(np.float32) @ c
+    slot = slot.reshape(pairs.shape)
+    both_mask = (flat[i] & flat[j]).astype(np.float32)
+    both = both_mask @ c
+    n_both = both_mask.sum(axis=1)
+    mean_i = sums[slot[:, 0]] / np.maximum(area[i], 1.0)[:, None]
+    rest = (sums[slot[:, 1]] - both) / np.maximum(area[j] - n_both, 1.0)[:, None]
+    return np.linalg.norm(mean_i - rest, axis=1) > min_dist
 
 
 def resolve_masks(
@@ -784,21 +775,21 @@ def resolve_masks(
     for i in np.argsort(-scores, kind="stable"):
         if all(iou[i, j] <= cfg.mask_nms_thresh for j in keep):
             keep.append(int(i))
-    distinct = None
+    # part[i, j]: mask i lies mostly inside mask j.
+    part = inter / np.maximum(area, 1.0)[:, None] >= cfg.part_thresh
+    np.fill_diagonal(part, False)
     if cfg.part_keep_color_dist > 0:
-        distinct = colour_distinct(
-            masks, inter, area, color, cfg.part_keep_color_dist, cfg.part_keep_max_share
-        )
-    # Parts: visit large to small; a mask mostly inside one larger kept mask goes,
-    # unless it is an object on that mask (other colour, small next to it).
+        # ...unless it is an object on j: small next to it and of other colour.
+        small = area[:, None] <= cfg.part_keep_max_share * area[None, :]
+        pairs = np.argwhere(part & small)
+        on_top = colour_distinct(masks, pairs, area, color, cfg.part_keep_color_dist)
+        part[pairs[on_top, 0], pairs[on_top, 1]] = False
+    # Parts: visit large to small; a mask that is a part of a larger kept mask goes.
     final: list[int] = []
     hosts: list[int] = []  # kept masks small enough to absorb parts
     max_host = cfg.part_max_frac * shape[0] * shape[1]
     for i in sorted(keep, key=lambda k: -area[k]):
-        is_part = inter[i, hosts] / max(area[i], 1.0) >= cfg.part_thresh
-        if distinct is not None:
-            is_part &= ~distinct[i, hosts]
-        if not is_part.any():
+        if not part[i, hosts].any():
             final.append(i)
             if area[i] <= max_host:
                 hosts.append(i)
