@@ -6,8 +6,8 @@
 For every frame at the frame step, each ground-truth instance that covers at least 1 %
 of the frame counts as recovered when one predicted mask overlaps it with IoU >= 0.5.
 Prints, per scene, the share recovered, the median best IoU, and masks per frame, for
-the provider's masks and for the masks the 3D stage lifts (after the depth-seam split of
-``re0.masks.hygiene``).
+the provider's masks and for the masks the 3D stage lifts (after the depth-seam and corner splits of
+``re0.masks.hygiene``; ``--hygiene field=value`` overrides its config).
 Scenes: synthetic rooms (``synthS``) and ../shared/data scenes with ``gt_masks/``.
 Masks come from the on-disk mask cache when present. ``--set field=value`` (JSON value)
 overrides a ``SamConfig`` field of the ``sam`` masks, for sweeps.
@@ -42,14 +42,22 @@ def main() -> int:
     ap.add_argument("--masks", default="sam")
     ap.add_argument("--frame-step", type=int, default=10)
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    ap.add_argument(
+        "--hygiene",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a HygieneConfig field (JSON value) of the split column",
+    )
     args = ap.parse_args()
     sam_fields = parse_sets(args.set)
 
-    from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
+    from re0.masks.hygiene import HygieneConfig, clean_labels
     from re0.masks.providers import OracleProvider
     from re0.pipeline import predict_frames
     from re0.scene.scannet import ReadConfig, read_scannet
 
+    hyg = HygieneConfig(**parse_sets(args.hygiene))
     sets = f", sam overrides {sam_fields}" if sam_fields else ""
     print(f"masks {args.masks}, frame step {args.frame_step}{sets}, GT instances >= 1% of a frame")
     head = (
@@ -70,7 +78,7 @@ def main() -> int:
         for frame, labels in predict_frames(sc, prov):
             gt = oracle(frame)
             ious.append(best_ious(gt, labels, 0.01))
-            split = split_at_depth_seams(labels, frame.depth, HygieneConfig())
+            split = clean_labels(labels, frame.depth, frame.intrinsics, hyg)
             split_ious.append(best_ious(gt, split, 0.01))
             n_masks.append(len(np.unique(labels[labels > 0])))
         allv = np.concatenate(ious)

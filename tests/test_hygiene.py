@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from re0.masks.hygiene import HygieneConfig, depth_seams, split_at_depth_seams
+from re0.masks.hygiene import (
+    HygieneConfig,
+    clean_labels,
+    depth_seams,
+    split_at_corners,
+    split_at_depth_seams,
+)
+from re0.scene.types import Intrinsics
 
 CFG = HygieneConfig()
 
@@ -64,3 +71,38 @@ def test_relative_jump_grows_with_range() -> None:
     assert not depth_seams(near, CFG).any()
     assert not depth_seams(far, CFG).any()
     assert depth_seams(np.array([[1.0, 2.0]], np.float32), CFG).all()
+
+
+def corner_depth(scale: float = 1.0) -> tuple[np.ndarray, Intrinsics]:
+    """Two walls meeting at a corner 3 m (x ``scale``) ahead: left wall z = 3 + x,
+    right wall z = 3 - x, so depth = 3 / (1 + |x / z|). 120 x 160, 90 degree view."""
+    k = Intrinsics(80.0, 80.0, 79.5, 59.5, 160, 120)
+    a = np.abs((np.arange(160) - k.cx) / k.fx)
+    depth = np.repeat((3.0 * scale / (1.0 + a))[None, :], 120, axis=0).astype(np.float32)
+    return depth, k
+
+
+def test_mask_over_two_walls_at_a_corner_is_split() -> None:
+    depth, k = corner_depth()
+    lab = np.ones((120, 160), np.int32)  # one mask over both walls
+    out = split_at_corners(lab, depth, k, CFG)
+    left, right = out[:, :76], out[:, 84:]
+    assert np.unique(left).size == 1 and np.unique(right).size == 1
+    assert {int(left[0, 0]), int(right[0, 0])} == {1, 2}
+    # Every pixel keeps a label; the cut runs at the corner (column 80).
+    assert (out > 0).all()
+    assert abs(int((out == out[0, 0]).sum(axis=1).mean()) - 80) <= 4
+    assert (clean_labels(lab, depth, k, CFG) == out).all()  # no depth seam here
+
+
+def test_small_faces_and_single_planes_are_kept() -> None:
+    # The same corner at a tenth of the size: a box's two faces, 0.2 m wide.
+    depth, k = corner_depth(0.1)
+    lab = np.ones((120, 160), np.int32)
+    assert (split_at_corners(lab, depth, k, CFG) == lab).all()
+    # One flat wall, and the switch off.
+    flat = np.full((120, 160), 3.0, np.float32)
+    assert (split_at_corners(lab, flat, k, CFG) == lab).all()
+    depth, k = corner_depth()
+    off = HygieneConfig(split_corners=False)
+    assert (split_at_corners(lab, depth, k, off) == lab).all()

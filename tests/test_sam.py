@@ -346,3 +346,31 @@ def test_resolve_keeps_an_object_on_a_surface_but_drops_a_part() -> None:
     d = sam.colour_distinct(stack, np.array([[1, 0], [2, 0]]), area, color, 0.13)
     assert d.tolist() == [True, False]
     assert sam.colour_distinct(stack, np.zeros((0, 2), int), area, color, 0.13).size == 0
+
+
+def test_covered_points_of_other_colour_are_still_prompted() -> None:
+    """A grey table mask with a red box on it: the grid point on the box is not covered
+    (it differs from the table's mean colour), the point on bare table is."""
+    h, w = 40, 60
+    color = np.full((h, w, 3), 120, np.uint8)
+    table = np.zeros((h, w), bool)
+    table[5:35, 5:55] = True
+    color[10:20, 10:20] = (200, 30, 30)  # the box, inside the table mask
+    px = np.array([15, 40, 58])
+    py = np.array([15, 25, 2])  # on the box, on bare table, outside the table
+    rgb = sam.point_colours(color, px, py)
+    np.testing.assert_allclose(rgb[1], 120 / 255, atol=1e-6)
+    assert sam.covers(table, px, py, color, rgb, 0.13).tolist() == [False, True, False]
+    assert sam.covers(table, px, py, color, None, 0.13).tolist() == [True, True, False]
+
+
+def test_colour_skip_prompts_more_points_on_real_frames(provider: sam.SamProvider) -> None:
+    frames = [_frame(i) for i in (0, 60)]
+    base = sam.SamProvider()
+    base.predict_batch(frames)
+    on = sam.SamProvider(sam.SamConfig(skip_color_dist=0.13))
+    out = on.predict_batch(frames)
+    assert on.cache_key() != base.cache_key()
+    assert on.stats.prompts > base.stats.prompts
+    for lab in out:
+        assert lab.shape == (240, 320) and len(np.unique(lab)) >= 4

@@ -162,6 +162,8 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-merge", action="store_true", help="switch the merge module off")
     re0_switch(g, "--no-mask-split", "do not split masks at depth seams", HygieneConfig,
                "split_depth_edges")  # fmt: skip
+    re0_switch(g, "--no-corner-split", "do not split masks at room corners", HygieneConfig,
+               "split_corners")  # fmt: skip
     re0_switch(g, "--no-superpoints", "no superpoint smoothing", SuperpointConfig)
     g.add_argument(
         "--keep-votes",
@@ -244,7 +246,10 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
-    cfg.hygiene = HygieneConfig(split_depth_edges=not getattr(args, "no_mask_split", False))
+    cfg.hygiene = HygieneConfig(
+        split_depth_edges=not getattr(args, "no_mask_split", False),
+        split_corners=not getattr(args, "no_corner_split", False),
+    )
     cfg.planes = PlaneConfig(enabled=not getattr(args, "no_planes", False))
     cfg.unions = UnionConfig(enabled=not getattr(args, "no_unions", False))
     cfg.superpoints = SuperpointConfig(

@@ -35,7 +35,7 @@ from re0.lift.superpoints import (
 from re0.lift.unions import UnionConfig, union_proposals
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
-from re0.masks.hygiene import HygieneConfig, split_at_depth_seams
+from re0.masks.hygiene import HygieneConfig, clean_labels
 from re0.scene.readers import SourceConfig
 from re0.scene.scannet import ReadConfig
 from re0.scene.types import Frame, Scene, SceneError
@@ -98,6 +98,7 @@ class SegmentConfig:
             self.filter.size_scale = 0.0
             self.superpoints.enabled = False
             self.hygiene.split_depth_edges = False
+            self.hygiene.split_corners = False
             self.planes.enabled = False
             self.unions.enabled = False
             self.read.min_frames = 0
@@ -234,7 +235,7 @@ def _frame_loop(
                     f"expected {want[1]}x{want[0]}"
                 )
             t0 = time.perf_counter()
-            labels = split_at_depth_seams(labels, frame.depth, cfg.hygiene)
+            labels = clean_labels(labels, frame.depth, frame.intrinsics, cfg.hygiene)
             proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
             mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
             t1 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Mask hygiene: split 2D masks that straddle a depth discontinuity.
+"""Mask hygiene: split 2D masks that straddle a depth discontinuity or a room corner.
 
 A "segment everything" model often draws one mask over an object and the surface behind
 it (a chair and the floor around it, a box and the wall): in the image they touch, in
@@ -7,6 +7,12 @@ cleared and each mask's pieces that only the jump held together become masks of 
 own; pieces of one mask that were already apart in the image (a table seen on both
 sides of a chair in front of it) keep one id, since occlusion, not the object, split
 them.
+
+A mask can also run over a crease without a depth jump: two walls meeting at a corner,
+a wall and the floor. Where such a mask is made of two or more large planar pieces of
+different orientation, each spanning ``corner_min_extent`` along both of its in-plane
+axes (so walls, floors, a bed's top, not a cabinet's front and side or a chair's seat
+and back), it is split into them (:func:`split_at_corners`).
 """
 
 from __future__ import annotations
@@ -14,6 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
+
+from re0.scene.types import Intrinsics
 
 
 @dataclass
@@ -33,6 +42,34 @@ class HygieneConfig:
     min_piece_frac: float = 0.002
     """Pieces split off a mask that are smaller than this share of the frame are cleared
     rather than made masks (slivers along the seam)."""
+
+    split_corners: bool = True
+    """Split masks made of two or more large planes of different orientation (two walls
+    at a corner, a wall and the floor; see the module docstring)."""
+
+    corner_min_frac: float = 0.05
+    """Only masks covering at least this share of the frame are examined."""
+
+    crease_angle: float = 40.0
+    """Degrees: pixels whose depth normal differs by more than this from the one 3 px
+    to the right or below lie on a crease."""
+
+    plane_angle: float = 20.0
+    """Degrees: a piece is planar when ``plane_share`` of its normals lie within this of
+    its mean normal; pieces within this of each other are one plane."""
+
+    plane_share: float = 0.8
+    """See ``plane_angle``."""
+
+    corner_min_piece_frac: float = 0.02
+    """Planar pieces must cover at least this share of the frame."""
+
+    corner_min_extent: float = 0.8
+    """Metres (5-95 % range) a planar piece must span along both in-plane axes: walls,
+    floors and large table tops, not a box side, a chair back or a cabinet's side."""
+
+    corner_stride: int = 4
+    """The corner test runs on every this-many-th pixel in each direction (speed)."""
 
 
 def depth_seams(depth: np.ndarray, config: HygieneConfig) -> np.ndarray:
@@ -103,3 +140,139 @@ def split_at_depth_seams(
     split_parent[parent_of[extra]] = True
     out[seam & (cut == 0) & split_parent[before]] = 0
     return out
+
+
+def depth_normals(
+    depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, step: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera-frame points, unit normals and their validity from a depth image.
+
+    Returns ``(points (H, W, 3), normals (H, W, 3), valid (H, W) bool)``; normals come
+    from central differences ``step`` pixels apart (one orientation for every surface
+    the camera sees), invalid where a depth they use is missing.
+    """
+    z = np.asarray(depth, np.float32)
+    h, w = z.shape
+    u = (np.arange(w, dtype=np.float32) - cx) / fx
+    v = (np.arange(h, dtype=np.float32) - cy) / fy
+    pts = np.stack([u[None, :] * z, v[:, None] * z, z], axis=-1)
+    dx = np.zeros_like(pts)
+    dy = np.zeros_like(pts)
+    dx[:, step:-step] = pts[:, 2 * step :] - pts[:, : -2 * step]
+    dy[step:-step] = pts[2 * step :] - pts[: -2 * step]
+    nrm = np.cross(dx, dy)
+    length = np.linalg.norm(nrm, axis=-1)
+    valid = np.zeros((h, w), bool)
+    ok = z > 0
+    valid[step:-step, step:-step] = (
+        ok[step:-step, 2 * step :]
+        & ok[step:-step, : -2 * step]
+        & ok[2 * step :, step:-step]
+        & ok[: -2 * step, step:-step]
+    )
+    valid &= length > 0
+    return pts, nrm / np.maximum(length, 1e-12)[..., None], valid
+
+
+def _plane_normal(pts: np.ndarray, nrm: np.ndarray, cfg: HygieneConfig) -> np.ndarray | None:
+    """The mean normal of one piece (its points and normals) if it is a large plane."""
+    mean = nrm.mean(axis=0)
+    mean /= max(float(np.linalg.norm(mean)), 1e-12)
+    if np.mean(nrm @ mean >= np.cos(np.deg2rad(cfg.plane_angle))) < cfg.plane_share:
+        return None
+    # Two in-plane axes orthogonal to the normal; the span is the 5-95 % range on each.
+    a = np.cross(mean, [1.0, 0.0, 0.0] if abs(mean[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    proj = pts @ np.stack([a, np.cross(mean, a)], axis=1)
+    lo, hi = np.percentile(proj, [5, 95], axis=0)
+    return mean if float((hi - lo).min()) >= cfg.corner_min_extent else None
+
+
+def split_at_corners(
+    labels: np.ndarray, depth: np.ndarray, k: Intrinsics, config: HygieneConfig
+) -> np.ndarray:
+    """Split masks made of large planes of different orientation (walls at a corner).
+
+    A mask covering ``corner_min_frac`` of the frame is cut at creases of the depth
+    normals; its connected pieces of ``corner_min_piece_frac`` that are planar and span
+    ``corner_min_extent`` on both axes are grouped by orientation. With two or more
+    groups every pixel of the mask goes to the group of the nearest such piece: the
+    largest group keeps the id, the others get new ids above the current maximum.
+    The test runs on every ``corner_stride``-th pixel: a corner is a line across the
+    frame, and the frame's full grid costs four times as much for the same answer.
+    """
+    from skimage.measure import label as connected
+
+    lab = np.asarray(labels).astype(np.int32)
+    if not config.split_corners or not (lab > 0).any():
+        return lab
+    st = max(1, int(config.corner_stride))
+    small = lab[::st, ::st]
+    n_pix = small.size
+    area = np.bincount(small.ravel())
+    big = np.flatnonzero(area >= config.corner_min_frac * n_pix)
+    big = big[big > 0]
+    if big.size == 0:
+        return lab
+    off = (st - 1) / 2  # coarse pixel i is the centre of fine pixels st*i .. st*i+st-1
+    pts, nrm, valid = depth_normals(
+        depth[::st, ::st], k.fx / st, k.fy / st, (k.cx - off) / st, (k.cy - off) / st
+    )
+    cos = np.cos(np.deg2rad(config.crease_angle))
+    gap = max(1, round(3 / st))  # normals about 3 full-size pixels apart
+    crease = ~valid
+    crease[:, :-gap] |= np.einsum("ijk,ijk->ij", nrm[:, :-gap], nrm[:, gap:]) < cos
+    crease[:-gap] |= np.einsum("ijk,ijk->ij", nrm[:-gap], nrm[gap:]) < cos
+    cut = np.where(np.isin(small, big) & ~crease, small, 0)
+    comp = connected(cut, background=0, connectivity=1)
+    size = np.bincount(comp.ravel())
+    pieces = np.flatnonzero(size >= config.corner_min_piece_frac * n_pix)
+    pieces = pieces[pieces > 0]
+    if pieces.size < 2:
+        return lab
+    flat = comp.ravel()
+    in_piece = np.flatnonzero(np.isin(flat, pieces))
+    order = in_piece[np.argsort(flat[in_piece], kind="stable")]
+    starts = np.searchsorted(flat[order], pieces)
+    owner = small.ravel()[order[starts]]
+    p3, n3 = pts.reshape(-1, 3), nrm.reshape(-1, 3)
+    same = np.cos(np.deg2rad(config.plane_angle))
+    out = lab.copy()
+    next_id = int(lab.max()) + 1
+    # Only masks with two or more candidate pieces need the plane test.
+    for m in np.flatnonzero(np.bincount(owner) >= 2):
+        normals: list[np.ndarray] = []
+        group_of = np.zeros(int(comp.max()) + 1, np.int32)  # piece -> group (1-based)
+        for c, s0 in zip(pieces[owner == m], starts[owner == m], strict=True):
+            idx = order[s0 : s0 + size[c]]
+            mean = _plane_normal(p3[idx], n3[idx], config)
+            if mean is None:
+                continue
+            dots = [float(g @ mean) for g in normals]
+            if dots and max(dots) >= same:
+                group_of[c] = int(np.argmax(dots)) + 1
+            else:
+                normals.append(mean)
+                group_of[c] = len(normals)
+        if len(normals) < 2:
+            continue
+        # Each pixel of the mask joins the group of its nearest planar piece.
+        rows, cols = np.nonzero(lab == m)
+        r0, c0 = rows.min() // st, cols.min() // st
+        seed = group_of[comp[r0 : rows.max() // st + 1, c0 : cols.max() // st + 1]]
+        _, (iy, ix) = ndimage.distance_transform_edt(seed == 0, return_indices=True)
+        near = seed[iy, ix][rows // st - r0, cols // st - c0]
+        keep = int(np.argmax(np.bincount(near, minlength=len(normals) + 1)[1:])) + 1
+        for g in range(1, len(normals) + 1):
+            if g != keep:
+                sel = near == g
+                out[rows[sel], cols[sel]] = next_id
+                next_id += 1
+    return out
+
+
+def clean_labels(
+    labels: np.ndarray, depth: np.ndarray, k: Intrinsics, config: HygieneConfig
+) -> np.ndarray:
+    """Every hygiene step on one label image: depth seams, then corners."""
+    return split_at_corners(split_at_depth_seams(labels, depth, config), depth, k, config)

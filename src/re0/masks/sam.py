@@ -79,6 +79,16 @@ class SamConfig:
         skipped, so smaller chunks skip more but batch less.
     skip_covered : bool
         Skip grid points that already lie inside an accepted mask.
+    skip_color_dist : float
+        ...but still prompt a covered point whose colour (mean of the 5 x 5 pixels
+        around it) differs from the covering mask's mean colour by more than this (RGB
+        distance, 0..1 per channel): it lies on an object on that mask (a box on a
+        table), which the table's prompt never returns on its own. 0 = skip every
+        covered point.
+    skip_color_granularity : str
+        The token taken for such a prompt: ``"best"`` (highest predicted IoU) or as
+        ``granularity``. The largest token of a point on a box on a table tends to be
+        both boxes, or the box and the table.
     pred_iou_thresh : float
         Minimum predicted IoU of a mask token (SAM AMG: 0.88).
     stability_score_thresh : float
@@ -141,6 +151,8 @@ class SamConfig:
     grid: tuple[int, int] = (7, 9)
     chunk: int = 20
     skip_covered: bool = True
+    skip_color_dist: float = 0.0
+    skip_color_granularity: str = "best"
     pred_iou_thresh: float = 0.8
     stability_score_thresh: float = 0.9
     stability_score_offset: float = 1.0
@@ -162,8 +174,9 @@ class SamConfig:
             th, tw = self.tile_size
             if th % PATCH or tw % PATCH or not (0 < th <= INPUT_SIZE and 0 < tw <= INPUT_SIZE):
                 raise SceneError(f"sam tile_size {self.tile_size}: need multiples of 16 <= 1024")
-        if self.granularity not in ("largest", "best"):
-            raise SceneError(f"sam granularity {self.granularity!r}: 'largest' or 'best'")
+        for name in ("granularity", "skip_color_granularity"):
+            if getattr(self, name) not in ("largest", "best"):
+                raise SceneError(f"sam {name} {getattr(self, name)!r}: 'largest' or 'best'")
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -519,6 +532,8 @@ class SamProvider:
             del cfg["part_keep_color_dist"], cfg["part_keep_max_share"]
         if not cfg["part_color_dist"]:
             del cfg["part_color_dist"]
+        if not cfg["skip_color_dist"]:
+            del cfg["skip_color_dist"], cfg["skip_color_granularity"]
         blob = json.dumps(cfg, sort_keys=True)
         return f"sam-{self._model_hash}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -609,6 +624,7 @@ class SamProvider:
         iou: np.ndarray,
         lay: TileLayout,
         color_lr: np.ndarray | None = None,
+        fine: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pick one mask token per prompt; returns (index into prompts, token) of accepted.
 
@@ -634,6 +650,11 @@ class SamProvider:
         best = np.argmax(rank, axis=1)
         if cfg.granularity == "largest" and cfg.part_color_dist > 0 and color_lr is not None:
             best = distinct_part_tokens(valid, ok, best, color_lr, cfg.part_color_dist)
+        if fine is not None and fine.any() and cfg.skip_color_granularity == "best":
+            # Prompts on an object lying on a kept mask: the best token, not the
+            # largest (which tends to take the neighbouring box or the table too).
+            by_iou = np.argmax(np.where(ok, iou[:, 1:] + 1.0, 0.0), axis=1)
+            best = np.where(fine, by_iou, best)
         keep = ok[np.arange(len(best)), best]
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1
@@ -658,7 +679,11 @@ class SamProvider:
         grid = pe_grid(lay)
         points = grid_points(shape, cfg.grid)
         pending = np.ones(len(points), dtype=bool)
-        covered = np.zeros(shape, dtype=bool)
+        px = np.clip(points[:, 0].astype(np.int64), 0, w - 1)
+        py = np.clip(points[:, 1].astype(np.int64), 0, h - 1)
+        point_rgb = point_colours(color, px, py) if cfg.skip_color_dist > 0 else None
+        covered = np.zeros(len(points), dtype=bool)
+        inside = np.zeros(len(points), dtype=bool)  # inside a kept mask (not covered)
         min_region = int(round(cfg.min_region_frac * h * w))
         min_mask = int(round(cfg.min_mask_frac * h * w))
         max_mask = cfg.max_mask_frac * h * w
@@ -669,7 +694,7 @@ class SamProvider:
             pending[todo] = False
             logits, iou = self._decode(window, grid, to_input_coords(points[todo], lay))
             t0 = time.perf_counter()
-            sel, tok = self._select(logits, iou, lay, color_lr)
+            sel, tok = self._select(logits, iou, lay, color_lr, inside[todo])
             if len(sel):
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
                 stab = stability_scores(
@@ -683,17 +708,52 @@ class SamProvider:
                     kept_masks.append(m)
                     kept_scores.append(float(iou[sel[j], tok[j]] * stab[j]))
                     if area <= cfg.part_max_frac * h * w:
-                        covered |= m
+                        inside |= m[py, px]
+                        covered |= covers(m, px, py, color, point_rgb, cfg.skip_color_dist)
             if cfg.skip_covered:
                 # Points inside an accepted mask would mostly re-find it.
-                px = np.clip(points[:, 0].astype(np.int64), 0, w - 1)
-                py = np.clip(points[:, 1].astype(np.int64), 0, h - 1)
-                pending &= ~covered[py, px]
+                pending &= ~covered
             self.stats.post_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         labels = resolve_masks(kept_masks, kept_scores, color, self.config, min_mask)
         self.stats.post_s += time.perf_counter() - t0
         return labels
+
+
+def point_colours(color: np.ndarray, px: np.ndarray, py: np.ndarray, r: int = 2) -> np.ndarray:
+    """Mean colour (0..1) of the ``(2r+1)^2`` pixels around each point, ``(n, 3)``.
+
+    A window rather than one pixel, so that texture and noise do not decide whether a
+    grid point differs from the mask it lies in.
+    """
+    h, w = color.shape[:2]
+    off = np.arange(-r, r + 1)
+    ys = np.clip(py[:, None, None] + off[None, :, None], 0, h - 1)
+    xs = np.clip(px[:, None, None] + off[None, None, :], 0, w - 1)
+    win = color[ys, xs].astype(np.float32) / 255.0  # (n, 2r+1, 2r+1, 3)
+    return win.reshape(len(px), -1, 3).mean(axis=1)
+
+
+def covers(
+    mask: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
+    color: np.ndarray,
+    point_rgb: np.ndarray | None,
+    min_dist: float,
+) -> np.ndarray:
+    """Which grid points an accepted mask covers, so that they need no prompt.
+
+    A point inside the mask is covered unless its colour (``point_rgb``, from
+    :func:`point_colours`) differs from the mask's mean colour by more than ``min_dist``:
+    such a point lies on another object resting on the mask. ``point_rgb=None``: every
+    point inside is covered.
+    """
+    inside = mask[py, px]
+    if point_rgb is None or not inside.any():
+        return inside
+    mean = color[mask].astype(np.float32).mean(axis=0) / 255.0
+    return inside & (np.linalg.norm(point_rgb - mean, axis=1) <= min_dist)
 
 
 def colour_distinct(
