@@ -9,9 +9,9 @@ Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once un
 system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
 views and approximate ground truth). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
-superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners`` (no corner split), ``re0-nosize`` (no
-size prior on the scores), ``re0-noplanes`` (no planar-instance cleanup),
-``re0-nounions`` (no union proposals),
+superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
+(no corner split), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
+planar-instance cleanup), ``re0-nounions`` (no union proposals),
 ``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
 variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for
 every variant); ``sam`` masks come from the on-disk mask cache after the first run, so

@@ -364,13 +364,31 @@ def test_covered_points_of_other_colour_are_still_prompted() -> None:
     assert sam.covers(table, px, py, color, None, 0.13).tolist() == [True, True, False]
 
 
-def test_colour_skip_prompts_more_points_on_real_frames(provider: sam.SamProvider) -> None:
+def test_gap_points_at_the_heart_of_uncovered_regions() -> None:
+    painted = np.ones((40, 60), bool)
+    painted[5:25, 5:25] = False  # a 20 x 20 hole: centre (15, 15)
+    painted[30:34, 40:44] = False  # 16 px: under 1 % of 2400 px
+    pts = sam.gap_points(painted, 0.01, 8)
+    assert pts.shape == (1, 2)
+    assert abs(pts[0, 0] - 15) <= 1 and abs(pts[0, 1] - 15) <= 1
+    # Largest first; at most max_n; a region at the frame's edge gets a point inside.
+    painted[:, 50:] = False
+    pts = sam.gap_points(painted, 0.0001, 2)
+    assert len(pts) == 2 and 50 <= pts[0, 0] < 60 and 4 <= pts[0, 1] < 36
+    assert sam.gap_points(np.ones((10, 10), bool), 0.01, 8).shape == (0, 2)
+
+
+def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
+    """Gap prompts and the colour-aware skip each add prompts to the same grid pass."""
     frames = [_frame(i) for i in (0, 60)]
+    no_gaps = sam.SamProvider(sam.SamConfig(gap_prompts=0))
+    no_gaps.predict_batch(frames)
     base = sam.SamProvider()
     base.predict_batch(frames)
+    assert base.stats.prompts > no_gaps.stats.prompts  # office frames have gaps
     on = sam.SamProvider(sam.SamConfig(skip_color_dist=0.13))
     out = on.predict_batch(frames)
-    assert on.cache_key() != base.cache_key()
+    assert len({on.cache_key(), base.cache_key(), no_gaps.cache_key()}) == 3
     assert on.stats.prompts > base.stats.prompts
     for lab in out:
         assert lab.shape == (240, 320) and len(np.unique(lab)) >= 4

@@ -89,6 +89,18 @@ class SamConfig:
         The token taken for such a prompt: ``"best"`` (highest predicted IoU) or as
         ``granularity``. The largest token of a point on a box on a table tends to be
         both boxes, or the box and the table.
+    gap_prompts : int
+        After the grid, at most this many extra prompts, one in each region of at
+        least ``gap_min_frac`` of the frame that no accepted mask covers (at the point
+        farthest from the masks): the floor between furniture, an object between grid
+        points. 0 = off.
+    gap_min_frac : float
+        See ``gap_prompts``.
+    gap_stability_thresh : float
+        The stability threshold for those prompts. Large textured surfaces (a floor)
+        get confident tokens (predicted IoU 0.85-0.95) of stability 0.5-0.8; 0.6 here
+        recovers them (2D recall +0.02-0.07) but the rough masks cost 3D AP (-0.016 on
+        average over nine scenes, docs/masks.md), so the default is the grid's 0.9.
     pred_iou_thresh : float
         Minimum predicted IoU of a mask token (SAM AMG: 0.88).
     stability_score_thresh : float
@@ -153,6 +165,9 @@ class SamConfig:
     skip_covered: bool = True
     skip_color_dist: float = 0.0
     skip_color_granularity: str = "best"
+    gap_prompts: int = 8
+    gap_min_frac: float = 0.01
+    gap_stability_thresh: float = 0.9
     pred_iou_thresh: float = 0.8
     stability_score_thresh: float = 0.9
     stability_score_offset: float = 1.0
@@ -532,6 +547,8 @@ class SamProvider:
             del cfg["part_keep_color_dist"], cfg["part_keep_max_share"]
         if not cfg["part_color_dist"]:
             del cfg["part_color_dist"]
+        if not cfg["gap_prompts"]:
+            del cfg["gap_prompts"], cfg["gap_min_frac"], cfg["gap_stability_thresh"]
         if not cfg["skip_color_dist"]:
             del cfg["skip_color_dist"], cfg["skip_color_granularity"]
         blob = json.dumps(cfg, sort_keys=True)
@@ -625,6 +642,7 @@ class SamProvider:
         lay: TileLayout,
         color_lr: np.ndarray | None = None,
         fine: np.ndarray | None = None,
+        stability: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pick one mask token per prompt; returns (index into prompts, token) of accepted.
 
@@ -640,7 +658,8 @@ class SamProvider:
         stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
         valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
         frac = valid.mean(axis=(-2, -1))
-        ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
+        min_stab = cfg.stability_score_thresh if stability is None else stability
+        ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= min_stab)
         ok &= frac <= cfg.max_mask_frac
         if cfg.granularity == "largest":
             # Last passing token = largest granularity.
@@ -689,12 +708,16 @@ class SamProvider:
         max_mask = cfg.max_mask_frac * h * w
         kept_masks: list[np.ndarray] = []
         kept_scores: list[float] = []
-        while pending.any():
-            todo = np.nonzero(pending)[0][: cfg.chunk]
-            pending[todo] = False
-            logits, iou = self._decode(window, grid, to_input_coords(points[todo], lay))
+        painted = np.zeros(shape, dtype=bool)  # union of the accepted masks
+
+        def accept(
+            xy: np.ndarray, fine: np.ndarray | None, stability: float | None = None
+        ) -> list[np.ndarray]:
+            """Decode prompts at frame pixels ``xy``; keep and return the masks accepted."""
+            logits, iou = self._decode(window, grid, to_input_coords(xy, lay))
             t0 = time.perf_counter()
-            sel, tok = self._select(logits, iou, lay, color_lr, inside[todo])
+            sel, tok = self._select(logits, iou, lay, color_lr, fine, stability)
+            new: list[np.ndarray] = []
             if len(sel):
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
                 stab = stability_scores(
@@ -707,17 +730,53 @@ class SamProvider:
                         continue
                     kept_masks.append(m)
                     kept_scores.append(float(iou[sel[j], tok[j]] * stab[j]))
-                    if area <= cfg.part_max_frac * h * w:
-                        inside |= m[py, px]
-                        covered |= covers(m, px, py, color, point_rgb, cfg.skip_color_dist)
+                    painted[m] = True
+                    new.append(m)
+            self.stats.post_s += time.perf_counter() - t0
+            return new
+
+        while pending.any():
+            todo = np.nonzero(pending)[0][: cfg.chunk]
+            pending[todo] = False
+            for m in accept(points[todo], inside[todo]):
+                if m.sum() <= cfg.part_max_frac * h * w:
+                    inside |= m[py, px]
+                    covered |= covers(m, px, py, color, point_rgb, cfg.skip_color_dist)
             if cfg.skip_covered:
                 # Points inside an accepted mask would mostly re-find it.
                 pending &= ~covered
-            self.stats.post_s += time.perf_counter() - t0
+        if cfg.gap_prompts > 0:
+            # Regions no mask reached (between grid points, or where every token
+            # failed): one more prompt at the heart of each large one.
+            gaps = gap_points(painted, cfg.gap_min_frac, cfg.gap_prompts)
+            if len(gaps):
+                accept(gaps, None, cfg.gap_stability_thresh)
         t0 = time.perf_counter()
         labels = resolve_masks(kept_masks, kept_scores, color, self.config, min_mask)
         self.stats.post_s += time.perf_counter() - t0
         return labels
+
+
+def gap_points(painted: np.ndarray, min_frac: float, max_n: int) -> np.ndarray:
+    """Prompts for the regions no accepted mask covers, ``(n, 2)`` float32 ``(x, y)``.
+
+    One point per connected uncovered region of at least ``min_frac`` of the frame
+    (largest first, at most ``max_n``): the pixel farthest from any covered pixel and
+    from the frame's edge, where a prompt is least likely to re-find a neighbour.
+    """
+    from skimage.measure import label as connected
+
+    free = ~np.asarray(painted, bool)
+    comp = connected(free, background=0, connectivity=1)
+    size = np.bincount(comp.ravel())
+    size[0] = 0
+    ids = np.flatnonzero(size >= max(1.0, min_frac * free.size))
+    if ids.size == 0:
+        return np.zeros((0, 2), np.float32)
+    ids = ids[np.argsort(-size[ids], kind="stable")][:max_n]
+    dist = ndimage.distance_transform_edt(np.pad(free, 1))[1:-1, 1:-1]
+    pos = np.asarray(ndimage.maximum_position(dist, comp, ids), dtype=np.float32)
+    return (pos[:, ::-1] + 0.5).astype(np.float32)  # (row, col) -> pixel-centre (x, y)
 
 
 def point_colours(color: np.ndarray, px: np.ndarray, py: np.ndarray, r: int = 2) -> np.ndarray:
