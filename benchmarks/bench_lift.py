@@ -1,7 +1,7 @@
 """Benchmark of the 3D stages against frame decoding, with peak memory.
 
     .venv/bin/python benchmarks/bench_lift.py [--frame-step 1] [--scenes synth,scene0378_00]
-        [--methods re0,paper] [--cold]
+        [--methods re0,paper] [--cold] [--masks classical|sam] [--repeat N]
 
 For each scene: the seconds spent decoding frames (``read``), in projection, in
 alignment + votes, in the merge, the ratio of the 3D stages (projection to merge) to
@@ -11,7 +11,13 @@ real scans, ground-truth images for the synthetic scene), so mask time is not in
 3D figures. Each scene runs in its own process so that peak memory is its own.
 ``--methods`` runs each scene with every listed method (``paper`` = the paper's 3D
 core; 3D / paper = the method's 3D seconds over the paper's); ``--cold`` builds
-superpoints without their on-disk cache (a first run on a new cloud).
+superpoints without their on-disk cache (a first run on a new cloud). ``--masks sam``
+lifts the ``sam`` masks of real scans instead (from the mask cache, made on the first
+run, which is not timed: a warm-up run per method precedes the timed ones);
+``--repeat N`` times every method N times, alternating, and reports the median run.
+``3D s`` is projection to unions without the filter stage (as in earlier figures);
+``all 3D`` adds the filter stage (small-instance filter, re0's fill of unlabelled points,
+scores), and ``all / paper`` is its ratio to the paper pipeline's.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ def run_one(
 ) -> dict[str, float]:
     """Segment one scene in this process; return timings and peak memory."""
     from re0.masks.providers import make_provider
-    from re0.pipeline import SegmentConfig, segment
+    from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
     from re0.scene.scannet import ReadConfig, read_scannet
 
     cfg = SegmentConfig(method=method)
@@ -58,13 +64,22 @@ def run_one(
     cfg.apply_method()
     cfg.superpoints.cache = not cold
     sc = read_scannet(scene_dir, cfg.read)
+    if masks == "sam":
+        from re0.masks.cache import CachedProvider
+        from re0.masks.sam import make_sam_provider
+
+        provider = CachedProvider(make_sam_provider())
+        segment(sc, provider, cfg, progress=False)  # masks into the cache, untimed
+    else:
+        provider = make_provider(masks, sc)
     t0 = time.perf_counter()
-    res = segment(sc, make_provider(masks, sc), cfg, progress=False)
+    res = segment(sc, provider, cfg, progress=False)
     total = time.perf_counter() - t0
     s = res.seconds
     lift = sum(
         s.get(k, 0.0) for k in ("project", "align", "superpoints", "merge", "planes", "unions")
     )
+    all_3d = sum(s.get(k, 0.0) for k in LIFT_STAGES)
     return {
         "frames": len(sc.frame_ids),
         "points": sc.n_points,
@@ -75,6 +90,7 @@ def run_one(
         "merge": s["merge"],
         "superpoints": s.get("superpoints", 0.0),
         "lift": lift,
+        "all_3d": all_3d,
         "ratio": lift / max(s["read"], 1e-9),
         "pf_per_s": sc.n_points * len(sc.frame_ids) / max(lift, 1e-9),
         "total": total,
@@ -89,6 +105,8 @@ def main() -> int:
     ap.add_argument("--scenes", default="synth,scene0378_00")
     ap.add_argument("--methods", default="re0")
     ap.add_argument("--cold", action="store_true")
+    ap.add_argument("--masks", default="classical", choices=("classical", "sam"))
+    ap.add_argument("--repeat", type=int, default=1, metavar="N")
     ap.add_argument(
         "--one", nargs=3, metavar=("SCENE_DIR", "MASKS", "METHOD"), help=argparse.SUPPRESS
     )
@@ -112,27 +130,41 @@ def main() -> int:
             if not scene_dir.is_dir():
                 print(f"skipping {name}: {scene_dir} not found")
                 continue
-            mdir = WORK / f"masks_{name}_classical"
-            make_masks(scene_dir, mdir, args.frame_step)
-            masks = f"precomputed:{mdir}"
-        for method in args.methods.split(","):
-            cmd = [sys.executable, __file__, "--frame-step", str(args.frame_step)]
-            cmd += ["--cold"] * args.cold + ["--one", str(scene_dir), masks, method]
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True)
-            rows.append((name, method, json.loads(out.stdout.strip().splitlines()[-1])))
+            if args.masks == "sam":
+                masks = "sam"
+            else:
+                mdir = WORK / f"masks_{name}_classical"
+                make_masks(scene_dir, mdir, args.frame_step)
+                masks = f"precomputed:{mdir}"
+        runs: dict[str, list[dict[str, float]]] = {m: [] for m in args.methods.split(",")}
+        for _ in range(max(1, args.repeat)):
+            for method in runs:
+                cmd = [sys.executable, __file__, "--frame-step", str(args.frame_step)]
+                cmd += ["--cold"] * args.cold + ["--one", str(scene_dir), masks, method]
+                out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+                runs[method].append(json.loads(out.stdout.strip().splitlines()[-1]))
+        for method, rs in runs.items():
+            rows.append((name, method, sorted(rs, key=lambda r: r["all_3d"])[len(rs) // 2]))
 
     head = (
         f"{'scene':<14}{'method':<7}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}"
         f"{'align':>7}"
         f"{'superpt':>8}{'merge':>7}{'3D s':>7}{'3D/read':>8}{'Mpt*fr/s':>9}{'peak MB':>8}"
+        f"{'3D/paper':>9}{'all 3D':>7}{'all/paper':>10}"
     )
     cache = "superpoints built (no cache)" if args.cold else "superpoint cache used"
-    print(f"frame step {args.frame_step}; masks from a cache (not timed in 3D); {cache}")
+    print(
+        f"frame step {args.frame_step}; {args.masks} masks from a cache (not timed in 3D); "
+        f"{cache}; median of {max(1, args.repeat)} run(s)"
+    )
     print(head)
     print("-" * len(head))
-    paper = {name: r["lift"] for name, method, r in rows if method == "paper"}
+    paper = {name: r for name, method, r in rows if method == "paper"}
     for name, method, r in rows:
-        rel = f"{r['lift'] / paper[name]:>7.2f}" if name in paper else f"{'-':>7}"
+        p = paper.get(name)
+        rel = f"{r['lift'] / p['lift']:>9.2f}" if p else f"{'-':>9}"
+        rel += f"{r['all_3d']:>7.2f}"
+        rel += f"{r['all_3d'] / p['all_3d']:>10.2f}" if p else f"{'-':>10}"
         print(
             f"{name:<14}{method:<7}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
             f"{r['align']:>7.2f}{r['superpoints']:>8.2f}{r['merge']:>7.2f}{r['lift']:>7.2f}{r['ratio']:>8.2f}"

@@ -223,33 +223,43 @@ def _frame_loop(
     next_id = 1
     pos = 0
     batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
-    for batch in _batches(_frames_timed(scene, seconds), batch_size):
-        t0 = time.perf_counter()
-        label_images = _predict(provider, batch)
-        seconds["masks"] += time.perf_counter() - t0
-        for frame, labels in zip(batch, label_images, strict=True):
-            if labels.shape != frame.shape:
-                got, want = labels.shape, frame.shape
-                raise SceneError(
-                    f"{provider.name}: mask for frame {frame.index} is {got[1]}x{got[0]}, "
-                    f"expected {want[1]}x{want[0]}"
-                )
+    # Mask hygiene of the batch's later frames runs on a second thread while this one
+    # projects and aligns the earlier ones (on two cores it hides most of its cost).
+    with ThreadPoolExecutor(max_workers=1) as hygiene:
+        for batch in _batches(_frames_timed(scene, seconds), batch_size):
             t0 = time.perf_counter()
-            labels = clean_labels(labels, frame.depth, frame.intrinsics, cfg.hygiene)
-            proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
-            mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
-            t1 = time.perf_counter()
-            aligned, next_id = align(
-                votes.labels[proj.index], mask, next_id, cfg.align, votes.best[proj.index]
-            )
-            votes.add(proj.index, aligned)
-            t2 = time.perf_counter()
-            seconds["project"] += t1 - t0
-            seconds["align"] += t2 - t1
-            camera = np.asarray(frame.pose[:3, 3], dtype=np.float64)
-            observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera))
-            pos += 1
-            bar.update(1)
+            label_images = _predict(provider, batch)
+            seconds["masks"] += time.perf_counter() - t0
+            for frame, labels in zip(batch, label_images, strict=True):
+                if labels.shape != frame.shape:
+                    got, want = labels.shape, frame.shape
+                    raise SceneError(
+                        f"{provider.name}: mask for frame {frame.index} is {got[1]}x{got[0]}, "
+                        f"expected {want[1]}x{want[0]}"
+                    )
+            t0 = time.perf_counter()
+            cleaned = [
+                hygiene.submit(clean_labels, lab, f.depth, f.intrinsics, cfg.hygiene)
+                for f, lab in zip(batch, label_images, strict=True)
+            ]
+            seconds["project"] += time.perf_counter() - t0
+            for frame, job in zip(batch, cleaned, strict=True):
+                t0 = time.perf_counter()
+                labels = job.result()
+                proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
+                mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
+                t1 = time.perf_counter()
+                aligned, next_id = align(
+                    votes.labels[proj.index], mask, next_id, cfg.align, votes.best[proj.index]
+                )
+                votes.add(proj.index, aligned)
+                t2 = time.perf_counter()
+                seconds["project"] += t1 - t0
+                seconds["align"] += t2 - t1
+                camera = np.asarray(frame.pose[:3, 3], dtype=np.float64)
+                observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera))
+                pos += 1
+                bar.update(1)
     return next_id
 
 
