@@ -45,7 +45,7 @@ class HygieneConfig:
 
     split_corners: bool = True
     """Split masks made of two or more large planes of different orientation (two walls
-    at a corner, a wall and the floor; see the module docstring)."""
+    at a corner, a wall and the floor), each spanning ``corner_min_extent``."""
 
     corner_min_frac: float = 0.05
     """Only masks covering at least this share of the frame are examined."""
