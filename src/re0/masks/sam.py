@@ -96,6 +96,19 @@ class SamConfig:
         points. 0 = off.
     gap_min_frac : float
         See ``gap_prompts``.
+    consensus_votes : int
+        A large token that fails the thresholds is still taken when at least this many
+        grid prompts return it (mask IoU >= ``consensus_iou`` with each other, predicted
+        IoU >= ``consensus_min_iou`` each): a bookshelf full of books, whose whole-shelf
+        token is unstable from any one point but the same from many. The member with the
+        highest predicted IoU x stability stands for them. 0 = off, the default: at 4
+        votes the bookshelves of scene0378_00 come out whole, but the agreed masks also
+        join objects with what is around them (3D AP on scene0470_00 0.422 -> 0.366,
+        seed 0 0.526 -> 0.396; docs/masks.md).
+    consensus_iou : float
+        See ``consensus_votes``.
+    consensus_min_iou : float
+        See ``consensus_votes``.
     gap_stability_thresh : float
         The stability threshold for those prompts. Large textured surfaces (a floor)
         get confident tokens (predicted IoU 0.85-0.95) of stability 0.5-0.8; 0.6 here
@@ -168,6 +181,9 @@ class SamConfig:
     gap_prompts: int = 8
     gap_min_frac: float = 0.01
     gap_stability_thresh: float = 0.9
+    consensus_votes: int = 0
+    consensus_iou: float = 0.8
+    consensus_min_iou: float = 0.6
     pred_iou_thresh: float = 0.8
     stability_score_thresh: float = 0.9
     stability_score_offset: float = 1.0
@@ -547,6 +563,8 @@ class SamProvider:
             del cfg["part_keep_color_dist"], cfg["part_keep_max_share"]
         if not cfg["part_color_dist"]:
             del cfg["part_color_dist"]
+        if not cfg["consensus_votes"]:
+            del cfg["consensus_votes"], cfg["consensus_iou"], cfg["consensus_min_iou"]
         if not cfg["gap_prompts"]:
             del cfg["gap_prompts"], cfg["gap_min_frac"], cfg["gap_stability_thresh"]
         if not cfg["skip_color_dist"]:
@@ -678,6 +696,37 @@ class SamProvider:
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1
 
+    def _candidates(
+        self,
+        logits: np.ndarray,
+        iou: np.ndarray,
+        lay: TileLayout,
+        sel: np.ndarray,
+        tok: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per prompt, its largest token that failed the thresholds but is larger than the
+        token taken (or none was), has predicted IoU >= ``consensus_min_iou`` and a size
+        within ``min_mask_frac`` .. ``max_mask_frac``: (prompt rows, tokens 1..3, scores)."""
+        cfg = self.config
+        multi = logits[:, 1:]
+        stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
+        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
+        frac = valid.mean(axis=(-2, -1))
+        strict = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
+        taken = np.zeros(len(logits), np.int64)  # 0 = none, else token 1..3
+        taken[sel] = tok
+        cand = (
+            ~strict
+            & (iou[:, 1:] >= cfg.consensus_min_iou)
+            & (frac >= cfg.min_mask_frac)
+            & (frac <= cfg.max_mask_frac)
+            & (np.arange(1, 4)[None, :] > taken[:, None])
+        )
+        best = np.argmax(np.where(cand, np.arange(1, 4)[None, :], 0), axis=1)
+        rows = np.flatnonzero(cand[np.arange(len(best)), best])
+        t = best[rows]
+        return rows, t + 1, iou[rows, t + 1] * stab[rows, t]
+
     def _masks_for_tile(self, emb: np.ndarray, color: np.ndarray, lay: TileLayout) -> np.ndarray:
         import time
 
@@ -710,6 +759,9 @@ class SamProvider:
         kept_scores: list[float] = []
         painted = np.zeros(shape, dtype=bool)  # union of the accepted masks
 
+        cand_logits: list[np.ndarray] = []  # failing large tokens, for the consensus
+        cand_scores: list[float] = []
+
         def accept(
             xy: np.ndarray, fine: np.ndarray | None, stability: float | None = None
         ) -> list[np.ndarray]:
@@ -717,6 +769,10 @@ class SamProvider:
             logits, iou = self._decode(window, grid, to_input_coords(xy, lay))
             t0 = time.perf_counter()
             sel, tok = self._select(logits, iou, lay, color_lr, fine, stability)
+            if cfg.consensus_votes > 0 and stability is None:
+                rows, ctok, cscore = self._candidates(logits, iou, lay, sel, tok)
+                cand_logits.extend(logits[rows, ctok])
+                cand_scores.extend(cscore.tolist())
             new: list[np.ndarray] = []
             if len(sel):
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
@@ -745,6 +801,21 @@ class SamProvider:
             if cfg.skip_covered:
                 # Points inside an accepted mask would mostly re-find it.
                 pending &= ~covered
+        if cfg.consensus_votes > 0 and cand_logits:
+            t0 = time.perf_counter()
+            cl = np.stack(cand_logits)
+            for i in consensus_picks(
+                cl[:, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold,
+                np.asarray(cand_scores),
+                cfg.consensus_votes,
+                cfg.consensus_iou,
+            ):
+                m = clean_mask(upsample_logits(cl[i : i + 1], shape, lay)[0] > 0, min_region)
+                if min_mask <= int(m.sum()) <= max_mask:
+                    kept_masks.append(m)
+                    kept_scores.append(cand_scores[i])
+                    painted[m] = True
+            self.stats.post_s += time.perf_counter() - t0
         if cfg.gap_prompts > 0:
             # Regions no mask reached (between grid points, or where every token
             # failed): one more prompt at the heart of each large one.
@@ -755,6 +826,43 @@ class SamProvider:
         labels = resolve_masks(kept_masks, kept_scores, color, self.config, min_mask)
         self.stats.post_s += time.perf_counter() - t0
         return labels
+
+
+def consensus_picks(
+    masks: np.ndarray, scores: np.ndarray, min_votes: int, match_iou: float
+) -> np.ndarray:
+    """Masks that at least ``min_votes`` prompts agree on, one index per group.
+
+    Parameters
+    ----------
+    masks : (n, a, b) bool
+        Candidate tokens (one per prompt) on the decoder's low-resolution grid.
+    scores : (n,)
+        Their predicted IoU x stability; the best of a group stands for it.
+    min_votes : int
+    match_iou : float
+        Two candidates with mask IoU at least this are the same mask.
+
+    Returns
+    -------
+    (k,) int
+        Indices into ``masks``, best score first; groups do not share members.
+    """
+    n = len(masks)
+    if n < max(1, min_votes):
+        return np.zeros(0, np.int64)
+    flat = masks.reshape(n, -1).astype(np.float32)
+    inter = flat @ flat.T
+    area = np.diag(inter)
+    same = inter / np.maximum(area[:, None] + area[None, :] - inter, 1.0) >= match_iou
+    picks: list[int] = []
+    free = np.ones(n, bool)
+    for i in np.argsort(-np.asarray(scores), kind="stable"):  # loop over prompts
+        group = same[i] & free
+        if free[i] and group.sum() >= min_votes:
+            picks.append(int(i))
+            free &= ~group
+    return np.asarray(picks, np.int64)
 
 
 def gap_points(painted: np.ndarray, min_frac: float, max_n: int) -> np.ndarray:
