@@ -751,7 +751,7 @@ class SamProvider:
         py = np.clip(points[:, 1].astype(np.int64), 0, h - 1)
         point_rgb = point_colours(color, px, py) if cfg.skip_color_dist > 0 else None
         covered = np.zeros(len(points), dtype=bool)
-        inside = np.zeros(len(points), dtype=bool)  # inside a kept mask (not covered)
+        inside = np.zeros(len(points), dtype=bool)  # inside a host-sized kept mask
         min_region = int(round(cfg.min_region_frac * h * w))
         min_mask = int(round(cfg.min_mask_frac * h * w))
         max_mask = cfg.max_mask_frac * h * w
@@ -794,7 +794,9 @@ class SamProvider:
         while pending.any():
             todo = np.nonzero(pending)[0][: cfg.chunk]
             pending[todo] = False
-            for m in accept(points[todo], inside[todo]):
+            # Inside a kept mask but of another colour: an object lying on it.
+            fine = (inside & ~covered)[todo] if cfg.skip_color_dist > 0 else None
+            for m in accept(points[todo], fine):
                 if m.sum() <= cfg.part_max_frac * h * w:
                     inside |= m[py, px]
                     covered |= covers(m, px, py, color, point_rgb, cfg.skip_color_dist)
