@@ -210,6 +210,17 @@ class SamConfig:
                 raise SceneError(f"sam {name} {getattr(self, name)!r}: 'largest' or 'best'")
 
 
+#: Rules added after the first cache entries were written: switch field -> the fields it
+#: governs. A rule that is off drops out of :meth:`SamProvider.cache_key` altogether.
+OPTIONAL_RULES: dict[str, tuple[str, ...]] = {
+    "part_color_dist": (),
+    "part_keep_color_dist": ("part_keep_max_share",),
+    "skip_color_dist": ("skip_color_granularity",),
+    "gap_prompts": ("gap_min_frac", "gap_stability_thresh"),
+    "consensus_votes": ("consensus_iou", "consensus_min_iou"),
+}
+
+
 # ----------------------------------------------------------------------------- geometry
 
 
@@ -559,16 +570,10 @@ class SamProvider:
         cfg.pop("decoder_path")
         cfg.pop("threads")  # does not change results
         # Rules that are off leave no trace: keys of masks made before them stay valid.
-        if not cfg["part_keep_color_dist"]:
-            del cfg["part_keep_color_dist"], cfg["part_keep_max_share"]
-        if not cfg["part_color_dist"]:
-            del cfg["part_color_dist"]
-        if not cfg["consensus_votes"]:
-            del cfg["consensus_votes"], cfg["consensus_iou"], cfg["consensus_min_iou"]
-        if not cfg["gap_prompts"]:
-            del cfg["gap_prompts"], cfg["gap_min_frac"], cfg["gap_stability_thresh"]
-        if not cfg["skip_color_dist"]:
-            del cfg["skip_color_dist"], cfg["skip_color_granularity"]
+        for switch, fields in OPTIONAL_RULES.items():
+            if not cfg[switch]:
+                for name in (switch, *fields):
+                    del cfg[name]
         blob = json.dumps(cfg, sort_keys=True)
         return f"sam-{self._model_hash}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
