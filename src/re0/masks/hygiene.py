@@ -160,8 +160,16 @@ def depth_normals(
     dy = np.zeros_like(pts)
     dx[:, step:-step] = pts[:, 2 * step :] - pts[:, : -2 * step]
     dy[step:-step] = pts[2 * step :] - pts[: -2 * step]
-    nrm = np.cross(dx, dy)
-    length = np.linalg.norm(nrm, axis=-1)
+    # The cross product by components (np.cross costs more than the arithmetic here).
+    nrm = np.stack(
+        [
+            dx[..., 1] * dy[..., 2] - dx[..., 2] * dy[..., 1],
+            dx[..., 2] * dy[..., 0] - dx[..., 0] * dy[..., 2],
+            dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0],
+        ],
+        axis=-1,
+    )
+    length = np.sqrt(np.einsum("ijk,ijk->ij", nrm, nrm))
     valid = np.zeros((h, w), bool)
     ok = z > 0
     valid[step:-step, step:-step] = (
@@ -181,9 +189,11 @@ def _plane_normal(pts: np.ndarray, nrm: np.ndarray, cfg: HygieneConfig) -> np.nd
     if np.mean(nrm @ mean >= np.cos(np.deg2rad(cfg.plane_angle))) < cfg.plane_share:
         return None
     # Two in-plane axes orthogonal to the normal; the span is the 5-95 % range on each.
-    a = np.cross(mean, [1.0, 0.0, 0.0] if abs(mean[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x, y, z = (float(v) for v in mean)
+    a = np.array([0.0, z, -y] if abs(x) < 0.9 else [-z, 0.0, x])  # mean x (1,0,0) / (0,1,0)
     a /= np.linalg.norm(a)
-    proj = pts @ np.stack([a, np.cross(mean, a)], axis=1)
+    b = np.array([y * a[2] - z * a[1], z * a[0] - x * a[2], x * a[1] - y * a[0]])
+    proj = pts @ np.stack([a, b], axis=1)
     lo, hi = np.percentile(proj, [5, 95], axis=0)
     return mean if float((hi - lo).min()) >= cfg.corner_min_extent else None
 
