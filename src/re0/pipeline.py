@@ -172,6 +172,17 @@ def _predict(provider: MaskProvider, frames: list[Frame]) -> list[np.ndarray]:
     return [provider(f) for f in frames]
 
 
+def _check_shapes(provider: MaskProvider, frames: list[Frame], labels: list[np.ndarray]) -> None:
+    """A provider's label images must match their frames' size."""
+    for frame, lab in zip(frames, labels, strict=True):
+        if lab.shape != frame.shape:
+            got, want = lab.shape, frame.shape
+            raise SceneError(
+                f"{provider.name}: mask for frame {frame.index} is {got[1]}x{got[0]}, "
+                f"expected {want[1]}x{want[0]}"
+            )
+
+
 def realign(
     start: np.ndarray, observations: list[FrameObservation], next_id: int, cfg: AlignConfig
 ) -> tuple[VoteTable, int]:
@@ -230,13 +241,7 @@ def _frame_loop(
             t0 = time.perf_counter()
             label_images = _predict(provider, batch)
             seconds["masks"] += time.perf_counter() - t0
-            for frame, labels in zip(batch, label_images, strict=True):
-                if labels.shape != frame.shape:
-                    got, want = labels.shape, frame.shape
-                    raise SceneError(
-                        f"{provider.name}: mask for frame {frame.index} is {got[1]}x{got[0]}, "
-                        f"expected {want[1]}x{want[0]}"
-                    )
+            _check_shapes(provider, batch, label_images)
             t0 = time.perf_counter()
             cleaned = [
                 hygiene.submit(clean_labels, lab, f.depth, f.intrinsics, cfg.hygiene)

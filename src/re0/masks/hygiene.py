@@ -213,7 +213,7 @@ def split_at_corners(
     """
     from skimage.measure import label as connected
 
-    lab = np.asarray(labels).astype(np.int32)
+    lab = np.asarray(labels, dtype=np.int32)  # no copy for the seam split's output
     if not config.split_corners or not (lab > 0).any():
         return lab
     st = max(1, int(config.corner_stride))

@@ -658,11 +658,23 @@ class SamProvider:
         self.stats.prompts += n
         return masks, iou
 
+    def _token_stats(
+        self, logits: np.ndarray, lay: TileLayout
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Of SAM's three multimask tokens per prompt: stability scores ``(n, 3)``, the
+        low-res masks inside the frame's part of the window ``(n, 3, a, b)`` and the
+        share of the frame each covers ``(n, 3)``. Computed once per decoder call and
+        shared by token selection, the consensus candidates and the kept masks' scores."""
+        cfg = self.config
+        multi = logits[:, 1:]
+        stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
+        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
+        return stab, valid, valid.mean(axis=(-2, -1))
+
     def _select(
         self,
-        logits: np.ndarray,
         iou: np.ndarray,
-        lay: TileLayout,
+        stats: tuple[np.ndarray, np.ndarray, np.ndarray],
         color_lr: np.ndarray | None = None,
         fine: np.ndarray | None = None,
         stability: float | None = None,
@@ -674,13 +686,10 @@ class SamProvider:
         A token covering more than ``max_mask_frac`` of the frame counts as failing, so
         a point on a blackboard whose largest token is "the whole wall" falls back to
         the blackboard. ``color_lr`` (the frame on the low-resolution grid) enables
-        ``part_color_dist``.
+        ``part_color_dist``; ``stats`` come from :meth:`_token_stats`.
         """
         cfg = self.config
-        multi = logits[:, 1:]
-        stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
-        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
-        frac = valid.mean(axis=(-2, -1))
+        stab, valid, frac = stats
         min_stab = cfg.stability_score_thresh if stability is None else stability
         ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= min_stab)
         ok &= frac <= cfg.max_mask_frac
@@ -703,9 +712,8 @@ class SamProvider:
 
     def _candidates(
         self,
-        logits: np.ndarray,
         iou: np.ndarray,
-        lay: TileLayout,
+        stats: tuple[np.ndarray, np.ndarray, np.ndarray],
         sel: np.ndarray,
         tok: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -713,12 +721,9 @@ class SamProvider:
         token taken (or none was), has predicted IoU >= ``consensus_min_iou`` and a size
         within ``min_mask_frac`` .. ``max_mask_frac``: (prompt rows, tokens 1..3, scores)."""
         cfg = self.config
-        multi = logits[:, 1:]
-        stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
-        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
-        frac = valid.mean(axis=(-2, -1))
+        stab, _, frac = stats
         strict = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
-        taken = np.zeros(len(logits), np.int64)  # 0 = none, else token 1..3
+        taken = np.zeros(len(iou), np.int64)  # 0 = none, else token 1..3
         taken[sel] = tok
         cand = (
             ~strict
@@ -769,30 +774,30 @@ class SamProvider:
 
         def accept(
             xy: np.ndarray, fine: np.ndarray | None, stability: float | None = None
-        ) -> list[np.ndarray]:
-            """Decode prompts at frame pixels ``xy``; keep and return the masks accepted."""
+        ) -> list[tuple[np.ndarray, int]]:
+            """Decode prompts at frame pixels ``xy``; keep the masks accepted and return
+            them with their areas."""
             logits, iou = self._decode(window, grid, to_input_coords(xy, lay))
             t0 = time.perf_counter()
-            sel, tok = self._select(logits, iou, lay, color_lr, fine, stability)
+            stats = self._token_stats(logits, lay)
+            sel, tok = self._select(iou, stats, color_lr, fine, stability)
             if cfg.consensus_votes > 0 and stability is None:
-                rows, ctok, cscore = self._candidates(logits, iou, lay, sel, tok)
+                rows, ctok, cscore = self._candidates(iou, stats, sel, tok)
                 cand_logits.extend(logits[rows, ctok])
                 cand_scores.extend(cscore.tolist())
-            new: list[np.ndarray] = []
+            new: list[tuple[np.ndarray, int]] = []
             if len(sel):
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
-                stab = stability_scores(
-                    logits[sel, tok], cfg.mask_threshold, cfg.stability_score_offset
-                )
+                score = iou[sel, tok] * stats[0][sel, tok - 1]
                 for j in range(len(sel)):
                     m = clean_mask(up[j], min_region)
                     area = int(m.sum())
                     if area < min_mask or area > max_mask:
                         continue
                     kept_masks.append(m)
-                    kept_scores.append(float(iou[sel[j], tok[j]] * stab[j]))
+                    kept_scores.append(float(score[j]))
                     painted[m] = True
-                    new.append(m)
+                    new.append((m, area))
             self.stats.post_s += time.perf_counter() - t0
             return new
 
@@ -801,8 +806,8 @@ class SamProvider:
             pending[todo] = False
             # Inside a kept mask but of another colour: an object lying on it.
             fine = (inside & ~covered)[todo] if cfg.skip_color_dist > 0 else None
-            for m in accept(points[todo], fine):
-                if m.sum() <= cfg.part_max_frac * h * w:
+            for m, area in accept(points[todo], fine):
+                if area <= cfg.part_max_frac * h * w:
                     inside |= m[py, px]
                     covered |= covers(m, px, py, color, point_rgb, cfg.skip_color_dist)
             if cfg.skip_covered:
