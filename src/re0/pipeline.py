@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from re0.arrays import unique_ids
 from re0.lift.align import AlignConfig, align
 from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel, size_prior
 from re0.lift.merge import (
@@ -216,6 +217,37 @@ def scene_superpoints(
     return given if given is not None else cached_superpoints(points, scene.colors, config)
 
 
+def _cleaned_batches(
+    scene: Scene,
+    provider: MaskProvider,
+    cfg: SegmentConfig,
+    seconds: dict[str, float],
+    hygiene: ThreadPoolExecutor,
+) -> Iterator[list[tuple[Frame, Future[np.ndarray]]]]:
+    """Batches of frames with their mask hygiene submitted to ``hygiene``, one batch
+    ahead: a batch is yielded only once the next one's hygiene is queued, so the second
+    thread cleans batch k + 1 while the caller projects and aligns batch k (within one
+    batch its first frame would otherwise always wait for its own cleaning)."""
+    batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
+    ahead: list[tuple[Frame, Future[np.ndarray]]] | None = None
+    for batch in _batches(_frames_timed(scene, seconds), batch_size):
+        t0 = time.perf_counter()
+        label_images = _predict(provider, batch)
+        seconds["masks"] += time.perf_counter() - t0
+        _check_shapes(provider, batch, label_images)
+        t0 = time.perf_counter()
+        jobs = [
+            (f, hygiene.submit(clean_labels, lab, f.depth, f.intrinsics, cfg.hygiene))
+            for f, lab in zip(batch, label_images, strict=True)
+        ]
+        seconds["project"] += time.perf_counter() - t0
+        if ahead is not None:
+            yield ahead
+        ahead = jobs
+    if ahead is not None:
+        yield ahead
+
+
 def _frame_loop(
     scene: Scene,
     provider: MaskProvider,
@@ -233,22 +265,11 @@ def _frame_loop(
     """
     next_id = 1
     pos = 0
-    batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
-    # Mask hygiene of the batch's later frames runs on a second thread while this one
-    # projects and aligns the earlier ones (on two cores it hides most of its cost).
+    # Mask hygiene runs on a second thread while this one projects and aligns (on two
+    # cores it hides most of its cost).
     with ThreadPoolExecutor(max_workers=1) as hygiene:
-        for batch in _batches(_frames_timed(scene, seconds), batch_size):
-            t0 = time.perf_counter()
-            label_images = _predict(provider, batch)
-            seconds["masks"] += time.perf_counter() - t0
-            _check_shapes(provider, batch, label_images)
-            t0 = time.perf_counter()
-            cleaned = [
-                hygiene.submit(clean_labels, lab, f.depth, f.intrinsics, cfg.hygiene)
-                for f, lab in zip(batch, label_images, strict=True)
-            ]
-            seconds["project"] += time.perf_counter() - t0
-            for frame, job in zip(batch, cleaned, strict=True):
+        for batch in _cleaned_batches(scene, provider, cfg, seconds, hygiene):
+            for frame, job in batch:
                 t0 = time.perf_counter()
                 labels = job.result()
                 proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
@@ -324,7 +345,7 @@ def segment(
     seconds["superpoints"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    n_before = int(np.unique(before[before > 0]).size)
+    n_before = int(unique_ids(before[before > 0]).size)
     merged, iters = merge_instances(before, observations, cfg.merge)
     seconds["merge"] = time.perf_counter() - t0
 
@@ -356,7 +377,7 @@ def segment(
         "frames_skipped": len(scene.skipped),
         "points": scene.n_points,
         "instances_aligned": n_before,
-        "instances_merged": int(np.unique(merged[merged > 0]).size),
+        "instances_merged": int(unique_ids(merged[merged > 0]).size),
         "instances": int(scores.size),
         "merge_iterations": iters,
         "instances_detached": n_detached,

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.arrays import unique_inverse, unique_inverse_counts
+
 
 @dataclass
 class AlignConfig:
@@ -83,7 +85,7 @@ def align(
     fg = masks > 0
     if not fg.any():
         return aligned, next_id
-    uniq, m = np.unique(masks[fg], return_inverse=True)  # compact mask ids 0..K-1
+    uniq, m = unique_inverse(masks[fg])  # compact mask ids 0..K-1
     k = len(uniq)
     size = np.bincount(m, minlength=k)
     prev = running[fg].astype(np.int64)
@@ -92,9 +94,7 @@ def align(
     best_count = np.zeros(k, dtype=np.int64)
     if has.any():
         span = int(prev.max()) + 1
-        keys, inv, counts = np.unique(
-            m[has].astype(np.int64) * span + prev[has], return_inverse=True, return_counts=True
-        )
+        keys, inv, counts = unique_inverse_counts(m[has].astype(np.int64) * span + prev[has])
         km = keys // span
         # For each mask the pair with the highest count; ties go to the smaller label
         # (lexsort is stable, so the last entry per mask is max count, min label).

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.arrays import stable_order, unique_inverse
+
 
 @dataclass
 class FilterConfig:
@@ -39,7 +41,7 @@ def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
 def instance_groups(point_instance: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Point indices grouped by instance in one sort: instance ``i`` (1..k) owns
     ``order[bounds[i - 1]:bounds[i]]``."""
-    order = np.argsort(point_instance, kind="stable")
+    order = stable_order(point_instance)
     bounds = np.searchsorted(point_instance[order], np.arange(1, k + 2))
     return order, bounds
 
@@ -62,7 +64,7 @@ def relabel(
     old_ids : (K,) int64
         ``old_ids[k - 1]`` is the original label of new instance k.
     """
-    ids, inv = np.unique(labels, return_inverse=True)
+    ids, inv = unique_inverse(labels)
     sizes = np.bincount(inv)
     fg = ids > 0
     cand = np.flatnonzero(fg)

@@ -22,6 +22,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
+from re0.arrays import unique_counts, unique_inverse
+
 
 @dataclass
 class MergeConfig:
@@ -152,7 +154,7 @@ def group_max(
 
 def _sum_by(key: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique keys and the sum of ``weight`` per key."""
-    uniq, inv = np.unique(key, return_inverse=True)
+    uniq, inv = unique_inverse(key)
     return uniq, np.bincount(inv, weights=weight, minlength=len(uniq)).astype(np.int64)
 
 
@@ -185,7 +187,7 @@ def _triples(compact: np.ndarray, n_inst: int, obs: list[FrameObservation]) -> _
         parts["vc"].append(vis[nz])
         fg = mask > 0
         span = int(mask.max(initial=0)) + 1
-        keys, cnt = np.unique(inst[fg] * span + mask[fg], return_counts=True)
+        keys, cnt = unique_counts(inst[fg] * span + mask[fg])
         parts["f"].append(np.full(keys.size, o.frame, np.int64))
         parts["i"].append(keys // span)
         parts["j"].append(keys % span)
@@ -231,7 +233,7 @@ def frame_table(labels: np.ndarray, obs: list[FrameObservation]) -> InstanceFram
         Instance label per point, 0 = none.
     obs : list of FrameObservation
     """
-    ids, inv = np.unique(labels, return_inverse=True)
+    ids, inv = unique_inverse(labels)
     compact = inv.astype(np.int64)
     if ids.size and ids[0] == 0:
         ids = ids[1:]
@@ -268,7 +270,7 @@ def _frames_apart(
     n_f = int(f.max(initial=0)) + 1
     both = _pair_counts(f, r, n_f, n_r, a, b)
     span_j = int(j.max(initial=0)) + 1
-    _, group = np.unique(f * span_j + j, return_inverse=True)
+    _, group = unique_inverse(f * span_j + j)
     same = _pair_counts(group, r, int(group.max(initial=0)) + 1, n_r, a, b)
     return both - same
 
@@ -285,7 +287,7 @@ def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray,
     if f.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     span_j = int(j.max()) + 1
-    _, group = np.unique(f * span_j + j, return_inverse=True)
+    _, group = unique_inverse(f * span_j + j)
     ones = np.ones(f.size, np.int32)
     g = sparse.csr_matrix((ones, (group, r)), shape=(int(group.max()) + 1, n_r))
     support = (g.T @ g).tocoo()
@@ -338,7 +340,7 @@ def merge_instances(
         Merge iterations run.
     """
     cfg = config or MergeConfig()
-    ids, inv = np.unique(labels, return_inverse=True)
+    ids, inv = unique_inverse(labels)
     compact = inv.astype(np.int64)
     if ids.size and ids[0] == 0:
         ids = ids[1:]
@@ -352,7 +354,7 @@ def merge_instances(
     it = 0
     for it in range(1, cfg.max_iters + 1):
         # Relabel roots compactly so the table has one row per merged instance.
-        uniq_root, rc = np.unique(root, return_inverse=True)
+        uniq_root, rc = unique_inverse(root)
         n_points = np.bincount(rc, weights=base_points, minlength=len(uniq_root)).astype(np.int64)
         tab = _table(t, rc, n_points, uniq_root)
         a, b = _merge_edges(tab, cfg)

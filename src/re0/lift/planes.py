@@ -20,6 +20,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from re0.arrays import col_mean
 from re0.lift.filter import instance_groups
 
 
@@ -83,25 +84,36 @@ def fit_plane(
         return np.array([0.0, 0.0, 1.0]), 0.0, np.zeros(len(pts), dtype=bool)
     nrm = nrm[ok] / length[ok, None]
     off = np.einsum("kd,kd->k", nrm, tri[ok, 0])
-    # All hypotheses scored at once on the subsample: (S, K) distances.
-    count = (np.abs(sub @ nrm.T - off) < cfg.inlier_dist).sum(axis=0)
+    # All hypotheses scored at once on the subsample: (K, S) distances, in place (the
+    # three temporaries of the plain expression cost more than the product), each
+    # hypothesis a contiguous row to count along.
+    dist = nrm @ sub.T
+    dist -= off[:, None]
+    np.abs(dist, out=dist)
+    count = np.count_nonzero(dist < cfg.inlier_dist, axis=1)
     best = int(np.argmax(count))
     n, d = nrm[best], off[best]
     inl = np.abs(pts @ n - d) < cfg.inlier_dist
     if inl.sum() >= 3:
-        q = pts[inl].astype(np.float64)
-        c = q.mean(axis=0)
-        n = np.linalg.eigh(np.cov((q - c).T))[1][:, 0]
+        q = pts[inl]
+        c = col_mean(q)
+        n = np.linalg.eigh(_scatter(q, c))[1][:, 0]
         d = float(n @ c)
         inl = np.abs(pts @ n - d) < cfg.inlier_dist
     return n, float(d), inl
 
 
+def _scatter(q: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Covariance-shaped 3x3 scatter of ``q`` about ``c`` (its eigenvectors are the
+    covariance's; one BLAS product instead of ``np.cov``'s centred copy)."""
+    return (q.T @ q) / len(q) - np.outer(c, c)
+
+
 def _extent(pts: np.ndarray, normal: np.ndarray) -> float:
     """Smaller of the two in-plane 5-95 % ranges of ``pts``."""
-    q = pts - pts.mean(axis=0)
-    q = q - np.outer(q @ normal, normal)
-    axes = np.linalg.eigh(np.cov(q.T))[1][:, 1:]  # the two in-plane principal axes
+    q = pts - col_mean(pts)
+    q -= np.outer(q @ normal, normal)
+    axes = np.linalg.eigh(_scatter(q, np.zeros(3)))[1][:, 1:]  # the two in-plane principal axes
     proj = q @ axes
     lo, hi = np.percentile(proj, [5, 95], axis=0)
     return float(np.min(hi - lo))

@@ -18,7 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.arrays import col_bounds, unique_counts
 from re0.lift.filter import instance_groups
+
+# The mixed-cell test below holds one int64 per grid cell: up to 256 MB for the
+# largest grid it is used on; a larger scan (a building at 4 cm) sorts every point.
+_MAX_DENSE_CELLS = 1 << 25
 
 
 @dataclass
@@ -68,20 +73,33 @@ def touching_pairs(
     on = lab > 0
     if not on.any():
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+    lab = lab[on]
     cell = np.floor(np.asarray(points, np.float64)[on] / voxel).astype(np.int64)
-    cell -= cell.min(axis=0)
-    dims = cell.max(axis=0) + 1
+    lo, hi = col_bounds(cell)
+    cell -= lo
+    dims = hi - lo + 1
+    flat = np.asarray(np.ravel_multi_index(cell.T, dims), np.int64)
     n_lab = int(lab.max()) + 1
+    if int(np.prod(dims)) <= _MAX_DENSE_CELLS:
+        # Only cells holding two instances or more can make a pair (a few per cent of
+        # the cloud): a cell is mixed when some point's label differs from the one
+        # label written into it, whichever that is. The sort below then runs on those.
+        some = np.zeros(int(np.prod(dims)), np.int64)
+        some[flat] = lab
+        mixed = np.zeros(some.size, bool)
+        mixed[flat[lab != some[flat]]] = True
+        keep = mixed[flat]
+        flat, lab = flat[keep], lab[keep]
     # One row per (cell, instance), sorted by cell (a single int64 key: 1-D unique is
     # several times faster than unique over rows): a cell holding several instances
     # shows up as a run; pairs up to three apart cover any cell of <= 4 instances.
-    both = np.unique(np.ravel_multi_index(cell.T, dims) * n_lab + lab[on])
+    both = np.unique(flat * n_lab + lab)
     key, inst = np.divmod(both, n_lab)
     found = []
     for gap in (1, 2, 3):
         same = key[gap:] == key[:-gap]
         found.append(inst[:-gap][same] * n_lab + inst[gap:][same])
-    codes, cells = np.unique(np.concatenate(found), return_counts=True)
+    codes, cells = unique_counts(np.concatenate(found))
     if codes.size == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
     # Within a cell instances are sorted ascending, so every code is (a < b).

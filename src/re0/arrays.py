@@ -1,0 +1,98 @@
+"""Array idioms the 3D stages run on every point, done the fast way with the same result.
+
+``np.unique`` for small non-negative integer ids, by counting instead of sorting:
+
+Instance and mask ids in the 3D stages are small integers (a few hundred instances, a
+few dozen masks per frame) over hundreds of thousands of points. ``np.unique`` sorts
+them, O(N log N); a ``bincount`` over the id range is one linear pass and returns the
+same arrays, in the same order. Where the ids are large or sparse (hashed cell keys,
+pair codes) the range would outgrow the array, and the sort is used as before.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# The counting pass allocates one slot per possible id: allow a range of a few times
+# the array's length (so it stays linear in N), and any range up to this floor.
+_MIN_RANGE = 1 << 16
+_RANGE_PER_ITEM = 4
+
+
+def _dense(x: np.ndarray) -> bool:
+    if x.size == 0 or x.dtype.kind not in "iu":
+        return False
+    lo, hi = int(x.min()), int(x.max())
+    return lo >= 0 and hi < max(_MIN_RANGE, _RANGE_PER_ITEM * x.size)
+
+
+def unique_ids(x: np.ndarray) -> np.ndarray:
+    """``np.unique(x)`` for an integer array (counted when the ids are small)."""
+    x = np.asarray(x).ravel()
+    if not _dense(x):
+        return np.unique(x)
+    return np.flatnonzero(np.bincount(x)).astype(x.dtype)
+
+
+def unique_counts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(x, return_counts=True)`` (counts as int64)."""
+    x = np.asarray(x).ravel()
+    if not _dense(x):
+        u, c = np.unique(x, return_counts=True)
+        return u, c.astype(np.int64)
+    counts = np.bincount(x)
+    u = np.flatnonzero(counts)
+    return u.astype(x.dtype), counts[u].astype(np.int64)
+
+
+def unique_inverse(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(x, return_inverse=True)`` with the inverse as a flat int64 array."""
+    x = np.asarray(x).ravel()
+    if not _dense(x):
+        u, inv = np.unique(x, return_inverse=True)
+        return u, inv.ravel().astype(np.int64)
+    present = np.bincount(x) > 0
+    u = np.flatnonzero(present)
+    lut = np.cumsum(present) - 1  # id -> its rank among the present ids
+    return u.astype(x.dtype), lut[x].astype(np.int64)
+
+
+def unique_inverse_counts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.unique(x, return_inverse=True, return_counts=True)`` (int64 inverse, counts)."""
+    x = np.asarray(x).ravel()
+    if not _dense(x):
+        u, inv, c = np.unique(x, return_inverse=True, return_counts=True)
+        return u, inv.ravel().astype(np.int64), c.astype(np.int64)
+    counts = np.bincount(x)
+    present = counts > 0
+    u = np.flatnonzero(present)
+    lut = np.cumsum(present) - 1
+    return u.astype(x.dtype), lut[x].astype(np.int64), counts[u].astype(np.int64)
+
+
+def col_bounds(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column minimum and maximum of an (N, D) array: ``x.min(axis=0)``, ``x.max(axis=0)``.
+
+    A reduction over axis 0 of an (N, 3) array walks it with a stride of 3 and runs
+    several times slower than three contiguous 1-D reductions (7.6 against 0.9 ms on
+    377k points).
+    """
+    x = np.asarray(x)
+    cols = [x[:, i] for i in range(x.shape[1])]
+    return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
+def col_mean(x: np.ndarray) -> np.ndarray:
+    """``x.mean(axis=0)`` of an (N, D) float array as one BLAS product (same strided-walk
+    reason as ``col_bounds``: 0.19 against 0.013 ms on 15k points)."""
+    x = np.asarray(x)
+    return np.ones(len(x), x.dtype) @ x / max(len(x), 1)
+
+
+def stable_order(ids: np.ndarray) -> np.ndarray:
+    """``np.argsort(ids, kind="stable")`` for non-negative integer ids: below 65536 they
+    are sorted as uint16, which numpy radix-sorts (5x faster on 377k points)."""
+    ids = np.asarray(ids)
+    if ids.size and ids.dtype.kind in "iu" and int(ids.min()) >= 0 and int(ids.max()) < 1 << 16:
+        return np.argsort(ids.astype(np.uint16), kind="stable")
+    return np.argsort(ids, kind="stable")
