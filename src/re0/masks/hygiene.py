@@ -80,8 +80,15 @@ def depth_seams(depth: np.ndarray, config: HygieneConfig) -> np.ndarray:
     for axis in (0, 1):
         a = d[:-1, :] if axis == 0 else d[:, :-1]
         b = d[1:, :] if axis == 0 else d[:, 1:]
-        both = (a > 0) & (b > 0)
-        jump = both & (np.abs(a - b) > config.depth_jump + config.depth_jump_rel * np.minimum(a, b))
+        # |a - b| > jump + rel * min(a, b) where both have depth (min > 0), written with
+        # two temporaries instead of six (the same float32 arithmetic, the same pixels).
+        near = np.minimum(a, b)
+        limit = near * np.float32(config.depth_jump_rel)
+        limit += np.float32(config.depth_jump)
+        diff = a - b
+        np.abs(diff, out=diff)
+        jump = diff > limit
+        jump &= near > 0
         if axis == 0:
             seam[:-1, :] |= jump
             seam[1:, :] |= jump
@@ -129,11 +136,13 @@ def split_at_depth_seams(
     extra = ranked[~first]
     big = extra[size[extra] >= config.min_piece_frac * lab.size]
     small = extra[size[extra] < config.min_piece_frac * lab.size]
+    # Per-piece lookup tables rather than np.isin over the image (no sort per frame).
     new_id = np.zeros(n_after, np.int32)
     new_id[big] = int(lab.max()) + 1 + np.arange(big.size, dtype=np.int32)
-    relabel = np.isin(after, big)
-    out[relabel] = new_id[after[relabel]]
-    out[np.isin(after, small)] = 0
+    new_id[small] = -1
+    moved = new_id[after]
+    out[moved > 0] = moved[moved > 0]
+    out[moved < 0] = 0
     # Seam pixels are cleared only in pieces the seam actually split: elsewhere a depth
     # edge is just an object's silhouette and its mask stays as drawn.
     split_parent = np.zeros(int(before.max()) + 1, bool)
@@ -233,7 +242,9 @@ def split_at_corners(
     crease = ~valid
     crease[:, :-gap] |= np.einsum("ijk,ijk->ij", nrm[:, :-gap], nrm[:, gap:]) < cos
     crease[:-gap] |= np.einsum("ijk,ijk->ij", nrm[:-gap], nrm[gap:]) < cos
-    cut = np.where(np.isin(small, big) & ~crease, small, 0)
+    examined = np.zeros(area.size, bool)
+    examined[big] = True
+    cut = np.where(examined[small] & ~crease, small, 0)
     comp = connected(cut, background=0, connectivity=1)
     size = np.bincount(comp.ravel())
     pieces = np.flatnonzero(size >= config.corner_min_piece_frac * n_pix)
@@ -241,7 +252,9 @@ def split_at_corners(
     if pieces.size < 2:
         return lab
     flat = comp.ravel()
-    in_piece = np.flatnonzero(np.isin(flat, pieces))
+    is_piece = np.zeros(size.size, bool)
+    is_piece[pieces] = True
+    in_piece = np.flatnonzero(is_piece[flat])
     order = in_piece[np.argsort(flat[in_piece], kind="stable")]
     starts = np.searchsorted(flat[order], pieces)
     owner = small.ravel()[order[starts]]
