@@ -10,7 +10,8 @@ system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with re
 views and approximate ground truth). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
-(no corner split), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
+(no corner split), ``re0-offplane`` (with the per-frame off-plane split, off by
+default), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
 planar-instance cleanup), ``re0-nounions`` (no union proposals),
 ``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
 variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for
@@ -78,6 +79,7 @@ VARIANTS = {
     "re0-nomerge": ("re0", {"merge.enabled": False}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nocorners": ("re0", {"hygiene.split_corners": False}),
+    "re0-offplane": ("re0", {"hygiene.split_off_plane": True}),
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
     "re0-noplanes": ("re0", {"planes.enabled": False}),
     "re0-nounions": ("re0", {"unions.enabled": False}),
