@@ -276,7 +276,10 @@ def test_labels_and_confidences_reach_the_submission(segmented: Path, room: Path
     pairs = z["unions"]
     assert len(lines) == k + len(pairs) and all("_u" in line for line in lines[k:])
     low = np.minimum(z["scores"][pairs[:, 0] - 1], z["scores"][pairs[:, 1] - 1])
-    np.testing.assert_allclose(conf[k:], 0.1 * low, atol=1e-6)
+    # A tenth of the lower part's confidence, times the pair's view weight in (0, 1).
+    np.testing.assert_allclose(conf[k:], z["union_scores"], atol=1e-6)
+    weight = np.asarray(conf[k:]) / (0.1 * low)
+    assert ((weight > 0) & (weight <= 1 + 1e-5)).all() and weight.min() < 0.99
     assert set(ids[k:]) <= set(z["labels"].tolist())
     summary = json.loads((segmented / "summary.json").read_text())
     assert summary["seconds"]["features"] > 0 and summary["semantics"]["embedder"] == "packaged"

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_predictions
+from re0.lift.merge import FrameObservation, MergeConfig, frame_table, pair_views
 from re0.lift.unions import (
     UnionConfig,
     instance_moments,
@@ -15,6 +16,7 @@ from re0.lift.unions import (
     touching_pairs,
     union_masks,
     union_proposals,
+    view_share,
 )
 from re0.outputs import write_segmentation
 
@@ -53,7 +55,7 @@ def test_touching_pairs_finds_only_what_touches() -> None:
 def test_union_proposals_join_object_sized_pairs_below_their_parts() -> None:
     pts, lab, truth = _chairs()
     scores = np.array([0.9, 0.8, 0.7, 0.6])
-    pairs, u_scores = union_proposals(pts, lab, scores, UnionConfig())
+    pairs, u_scores, weights = union_proposals(pts, lab, scores, UnionConfig())
     # The chair's two parts are one object-sized union; box + bench spans 3.3 m.
     assert pairs.tolist() == [[1, 2]]
     assert np.allclose(u_scores, 0.1 * 0.8)
@@ -68,6 +70,38 @@ def test_union_proposals_join_object_sized_pairs_below_their_parts() -> None:
     extra = [(m, 0, float(s)) for m, s in zip(union_masks(lab, pairs), u_scores, strict=True)]
     more = evaluate_arrays({"s": (truth, preds + extra)}, cfg)
     assert base["AP"] + 0.1 < more["AP"] and base["AP50"] == more["AP50"]
+
+
+def test_view_weight_counts_frames_together_and_apart() -> None:
+    pts, lab, _ = _chairs()
+    everything = np.arange(lab.size, dtype=np.int32)
+    seat_back = lab <= 2
+
+    def frame(pos: int, masks: np.ndarray) -> FrameObservation:
+        pix = np.zeros((lab.size, 2), np.int16)
+        return FrameObservation(pos, everything, masks.astype(np.int32), pix)
+
+    one = np.where(seat_back, 9, lab + 10)  # seat and back on one mask
+    apart = lab + 10  # every instance on its own mask
+    obs = [frame(0, one), frame(1, apart), frame(2, one), frame(3, apart), frame(4, apart)]
+    tab = frame_table(lab, obs)
+    together, against = pair_views(tab, MergeConfig(), np.array([0, 2]), np.array([1, 3]))
+    assert together.tolist() == [2, 0] and against.tolist() == [3, 5]
+    assert np.allclose(view_share(together, against), [2.5 / 6, 0.5 / 6])
+
+    scores = np.array([0.9, 0.8, 0.7, 0.6])
+
+    def views(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return pair_views(tab, MergeConfig(), pairs[:, 0] - 1, pairs[:, 1] - 1)
+
+    cfg = UnionConfig(max_extent=4.0)
+    pairs, u, w = union_proposals(pts, lab, scores, cfg, views)
+    # Both unions are object-sized here; the chair's, seen together twice, now ranks
+    # far above the box + bench, seen together never (before: 0.08 against 0.06).
+    assert pairs.tolist() == [[1, 2], [3, 4]]
+    assert np.allclose(w, [2.5 / 6, 0.5 / 6]) and np.allclose(u, 0.1 * np.array([0.8, 0.6]) * w)
+    plain = union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0, view_weight=False), views)
+    assert np.allclose(plain[2], 1.0) and np.allclose(plain[1], [0.08, 0.06])
 
 
 def test_unions_written_to_the_submission(tmp_path: Path) -> None:

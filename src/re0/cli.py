@@ -393,7 +393,9 @@ def run_segment(
         export_instances=bool(getattr(args, "export_instances", False)),
         unions=result.unions,
         # Ranked like the instances they join: from the submission's confidences.
-        union_scores=union_scores(result.unions, confidence, cfg.unions.score_factor),
+        union_scores=union_scores(
+            result.unions, confidence, cfg.unions.score_factor, result.union_weights
+        ),
     )
     seconds["write"] = time.perf_counter() - t0
     summary["outputs"] = {key: str(p) for key, p in names.items()}

@@ -24,6 +24,7 @@ from re0.lift.merge import (
     frame_table,
     instance_scores,
     merge_instances,
+    pair_views,
 )
 from re0.lift.planes import PlaneConfig, detach_from_planes
 from re0.lift.projection import ProjectionConfig, project
@@ -127,6 +128,9 @@ class SegmentResult:
         Union proposals (``lift/unions.py``): the points of instances ``a`` and ``b``
         together, a further, lower-scored prediction; none in ``--method paper``.
     union_scores : (M,) float64
+    union_weights : (M,) float64
+        The view weight in each union's score (``UnionConfig.view_weight``), kept so the
+        export can rank the unions from the submission's confidences the same way.
     seconds : dict
         Wall time per stage.
     counts : dict
@@ -141,6 +145,7 @@ class SegmentResult:
     counts: dict[str, int]
     unions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int32))
     union_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    union_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_instances(self) -> int:
@@ -369,7 +374,15 @@ def segment(
     seconds["filter"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    unions, union_scores = union_proposals(points, point_instance, scores, cfg.unions)
+    # Table rows of the final instances (``tab`` holds the labels before renumbering).
+    rows = np.searchsorted(tab.instance_ids, old_ids)
+
+    def views(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return pair_views(tab, cfg.merge, rows[pairs[:, 0] - 1], rows[pairs[:, 1] - 1])
+
+    unions, union_scores, union_weights = union_proposals(
+        points, point_instance, scores, cfg.unions, views
+    )
     seconds["unions"] = time.perf_counter() - t0
 
     counts = {
@@ -394,4 +407,5 @@ def segment(
         counts=counts,
         unions=unions,
         union_scores=union_scores,
+        union_weights=union_weights,
     )

@@ -275,6 +275,26 @@ def _frames_apart(
     return both - same
 
 
+def pair_views(
+    tab: InstanceFrameTable, cfg: MergeConfig, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For pairs of table rows (a, b): the frames that show both on one mask (both seen
+    and clean there, the view-consensus merge's evidence for) and the frames that show
+    both on different masks (its evidence against). (M,) int64 each."""
+    a = np.asarray(a, np.int64)
+    b = np.asarray(b, np.int64)
+    if a.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    n_r = len(tab.n_points)
+    clean = _seen(tab, cfg) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
+    f, r, j = tab.frame[clean], tab.inst[clean], tab.best_mask[clean]
+    together = np.zeros(a.size, np.int64)
+    if f.size:
+        _, group = unique_inverse(f * (int(j.max()) + 1) + j)
+        together = _pair_counts(group, r, int(group.max()) + 1, n_r, a, b)
+    return together, _frames_apart(tab, cfg, a, b)
+
+
 def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray, np.ndarray]:
     """Pairs of merged-instance ids that the rule says to merge."""
     n_r = len(tab.n_points)

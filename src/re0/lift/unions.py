@@ -13,7 +13,7 @@ disjoint labelling (``point_instance``) is untouched.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +55,14 @@ class UnionConfig:
 
     max_unions: int = 500
     """At most this many proposals per scene (highest scores kept)."""
+
+    view_weight: bool = True
+    """Also scale a union's score by the share of the views showing both instances that
+    show them on one mask, ``(together + 0.5) / (together + apart + 1)``: SAM splits a
+    chair into seat and back in most views but not all, while a monitor and its desk are
+    almost never one mask. It only orders the unions among themselves (the factor is at
+    most 1); over nine scenes with ``sam`` masks mean AP 0.539 -> 0.543, AP50 0.839 ->
+    0.846 (docs/quality.md)."""
 
 
 def touching_pairs(
@@ -142,12 +150,24 @@ def pair_spans(
     return np.sqrt(12.0 * np.maximum(lam, 0.0))
 
 
+#: ``views(pairs) -> (together, apart)``: per pair of instances (1-based ids), the frames
+#: that show both on one mask and on different masks.
+PairViews = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def view_share(together: np.ndarray, apart: np.ndarray) -> np.ndarray:
+    """Smoothed share of the views that show a pair on one mask (0.5 with no view)."""
+    t = np.asarray(together, np.float64)
+    return (t + 0.5) / (t + np.asarray(apart, np.float64) + 1.0)
+
+
 def union_proposals(
     points: np.ndarray,
     point_instance: np.ndarray,
     scores: np.ndarray,
     config: UnionConfig | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    views: PairViews | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Touching, object-sized instance pairs and their union scores.
 
     Parameters
@@ -158,6 +178,8 @@ def union_proposals(
     scores : (K,) float
         Score of instance k at row k-1.
     config : UnionConfig
+    views : PairViews, optional
+        The frames' evidence per pair, for ``view_weight`` (without it every weight is 1).
 
     Returns
     -------
@@ -165,9 +187,11 @@ def union_proposals(
         1-based instance ids ``a < b``; the union of their points is proposal m.
     union_scores : (M,) float64
         Sorted descending.
+    weights : (M,) float64
+        The view weight in each score (see :func:`union_scores`).
     """
     cfg = config or UnionConfig()
-    empty = np.zeros((0, 2), np.int32), np.zeros(0)
+    empty = np.zeros((0, 2), np.int32), np.zeros(0), np.zeros(0)
     if not cfg.enabled:
         return empty
     pairs, cells = touching_pairs(points, point_instance, cfg.voxel)
@@ -179,17 +203,24 @@ def union_proposals(
     pairs = pairs[pair_spans(pairs, n, mean, scatter) <= cfg.max_extent]
     if pairs.shape[0] == 0:
         return empty
-    u_scores = union_scores(pairs, scores, cfg.score_factor)
+    weights = np.ones(pairs.shape[0])
+    if cfg.view_weight and views is not None:
+        weights = view_share(*views(pairs))
+    u_scores = union_scores(pairs, scores, cfg.score_factor, weights)
     top = np.argsort(-u_scores, kind="stable")[: cfg.max_unions]
-    return pairs[top].astype(np.int32), u_scores[top]
+    return pairs[top].astype(np.int32), u_scores[top], weights[top]
 
 
-def union_scores(pairs: np.ndarray, scores: np.ndarray, factor: float) -> np.ndarray:
-    """``factor`` x the lower score of each pair's instances (row k-1 for instance k):
-    applied to the 3D scores here and to the submission's confidences on export."""
+def union_scores(
+    pairs: np.ndarray, scores: np.ndarray, factor: float, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """``factor`` x the lower score of each pair's instances (row k-1 for instance k),
+    x the pair's view weight: applied to the 3D scores here and to the submission's
+    confidences on export."""
     s = np.asarray(scores, np.float64)
     p = np.asarray(pairs, np.int64).reshape(-1, 2)
-    return factor * np.minimum(s[p[:, 0] - 1], s[p[:, 1] - 1])
+    w = 1.0 if weights is None else np.asarray(weights, np.float64)
+    return factor * np.minimum(s[p[:, 0] - 1], s[p[:, 1] - 1]) * w
 
 
 def union_masks(point_instance: np.ndarray, pairs: np.ndarray) -> Iterator[np.ndarray]:
