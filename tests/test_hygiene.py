@@ -136,3 +136,20 @@ def test_off_plane_split_leaves_non_planar_and_small_masks() -> None:
     small = np.zeros((60, 80), np.int32)
     small[0:6, 0:6] = 4
     assert (clean_labels(small, flat, k, cfg) == small).all()
+
+
+def test_a_strip_of_the_next_wall_is_split_beside_a_whole_wall() -> None:
+    # The mask holds the left wall and a strip of the right one, 20 px wide: under
+    # corner_min_extent (0.8 m) along that wall, but tall.
+    depth, k = corner_depth()
+    lab = np.zeros((120, 160), np.int32)
+    lab[:, :100] = 1
+    out = split_at_corners(lab, depth, k, CFG)
+    assert np.unique(out[:, :76]).tolist() == [1] and np.unique(out[:, 84:100]).tolist() == [2]
+    # Without the second-piece rule both walls must span 0.8 m: the strip does not.
+    strict = HygieneConfig(corner_second_extent=0.8, corner_second_length=0.0)
+    assert (split_at_corners(lab, depth, k, strict) == lab).all()
+    # Second pieces alone split nothing: with no piece spanning corner_min_extent (set
+    # above the wall's size here) the mask stays whole, as a cabinet's front and side do.
+    unanchored = HygieneConfig(corner_min_extent=5.0, corner_second_extent=0.6)
+    assert (split_at_corners(lab, depth, k, unanchored) == lab).all()

@@ -68,6 +68,13 @@ class HygieneConfig:
     """Metres (5-95 % range) a planar piece must span along both in-plane axes: walls,
     floors and large table tops, not a box side, a chair back or a cabinet's side."""
 
+    corner_second_extent: float = 0.6
+    """Beside one piece that spans ``corner_min_extent``, the others need only this on
+    their shorter in-plane axis..."""
+
+    corner_second_length: float = 1.2
+    """...and this on their longer one (a strip of the next wall seen past a corner)."""
+
     corner_stride: int = 4
     """The corner test runs on every this-many-th pixel in each direction (speed)."""
 
@@ -211,8 +218,11 @@ def depth_normals(
     return pts, nrm / np.maximum(length, 1e-12)[..., None], valid
 
 
-def _plane_normal(pts: np.ndarray, nrm: np.ndarray, cfg: HygieneConfig) -> np.ndarray | None:
-    """The mean normal of one piece (its points and normals) if it is a large plane."""
+def _plane_normal(
+    pts: np.ndarray, nrm: np.ndarray, cfg: HygieneConfig
+) -> tuple[np.ndarray, bool] | None:
+    """The mean normal of one piece (its points and normals) if it is a large plane, and
+    whether it spans ``corner_min_extent`` both ways (else only the second-piece test)."""
     mean = nrm.mean(axis=0)
     mean /= max(float(np.linalg.norm(mean)), 1e-12)
     if np.mean(nrm @ mean >= np.cos(np.deg2rad(cfg.plane_angle))) < cfg.plane_share:
@@ -224,7 +234,12 @@ def _plane_normal(pts: np.ndarray, nrm: np.ndarray, cfg: HygieneConfig) -> np.nd
     b = np.array([y * a[2] - z * a[1], z * a[0] - x * a[2], x * a[1] - y * a[0]])
     proj = pts @ np.stack([a, b], axis=1)
     lo, hi = np.percentile(proj, [5, 95], axis=0)
-    return mean if float((hi - lo).min()) >= cfg.corner_min_extent else None
+    short, long = float((hi - lo).min()), float((hi - lo).max())
+    if short >= cfg.corner_min_extent:
+        return mean, True
+    if short >= cfg.corner_second_extent and long >= cfg.corner_second_length:
+        return mean, False
+    return None
 
 
 def split_at_corners(
@@ -286,18 +301,21 @@ def split_at_corners(
     for m in np.flatnonzero(np.bincount(owner) >= 2):
         normals: list[np.ndarray] = []
         group_of = np.zeros(int(comp.max()) + 1, np.int32)  # piece -> group (1-based)
+        anchored = False  # some piece spans corner_min_extent both ways
         for c, s0 in zip(pieces[owner == m], starts[owner == m], strict=True):
             idx = order[s0 : s0 + size[c]]
-            mean = _plane_normal(p3[idx], n3[idx], config)
-            if mean is None:
+            plane = _plane_normal(p3[idx], n3[idx], config)
+            if plane is None:
                 continue
+            mean, full = plane
+            anchored |= full
             dots = [float(g @ mean) for g in normals]
             if dots and max(dots) >= same:
                 group_of[c] = int(np.argmax(dots)) + 1
             else:
                 normals.append(mean)
                 group_of[c] = len(normals)
-        if len(normals) < 2:
+        if len(normals) < 2 or not anchored:
             continue
         # Each pixel of the mask joins the group of its nearest planar piece.
         rows, cols = np.nonzero(lab == m)
