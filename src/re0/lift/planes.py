@@ -109,7 +109,7 @@ def _scatter(q: np.ndarray, c: np.ndarray) -> np.ndarray:
     return (q.T @ q) / len(q) - np.outer(c, c)
 
 
-def _extent(pts: np.ndarray, normal: np.ndarray) -> float:
+def plane_extent(pts: np.ndarray, normal: np.ndarray) -> float:
     """Smaller of the two in-plane 5-95 % ranges of ``pts``."""
     q = pts - col_mean(pts)
     q -= np.outer(q @ normal, normal)
@@ -180,7 +180,7 @@ def detach_from_planes(
             continue
         pts = points[idx].astype(np.float64)
         n, d, inl = fit_plane(pts, cfg, rng)
-        if inl.mean() < cfg.min_inlier_frac or _extent(pts[inl], n) < cfg.min_extent:
+        if inl.mean() < cfg.min_inlier_frac or plane_extent(pts[inl], n) < cfg.min_extent:
             continue
         if n @ eye < d:  # face the normal towards the cameras
             n, d = -n, -d

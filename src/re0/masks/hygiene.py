@@ -12,7 +12,11 @@ A mask can also run over a crease without a depth jump: two walls meeting at a c
 a wall and the floor. Where such a mask is made of two or more large planar pieces of
 different orientation, each spanning ``corner_min_extent`` along both of its in-plane
 axes (so walls, floors, a bed's top, not a cabinet's front and side or a chair's seat
-and back), it is split into them (:func:`split_at_corners`).
+and back), it is split into them (:func:`split_at_corners`); beside such a piece, a strip
+of the next wall needs less (``corner_second_extent``, ``corner_second_length``).
+
+Off by default, measured and kept as an option: :func:`split_off_plane` cuts what stands
+in front of a planar mask (a box in a table top's mask), docs/quality.md.
 """
 
 from __future__ import annotations
@@ -344,7 +348,7 @@ def split_off_plane(
     least ``min_piece_frac`` of the frame become masks of their own, smaller ones are
     cleared. A table's legs lie behind its top and stay.
     """
-    from re0.lift.planes import PlaneConfig, _extent, fit_plane
+    from re0.lift.planes import PlaneConfig, fit_plane, plane_extent
 
     lab = np.asarray(labels, dtype=np.int32)
     if not config.split_off_plane or not (lab > 0).any():
@@ -375,7 +379,7 @@ def split_off_plane(
         n, d, inl = fit_plane(sample, pcfg, rng)
         if (
             inl.mean() < config.plane_min_inlier
-            or _extent(sample[inl], n) < config.plane_min_extent
+            or plane_extent(sample[inl], n) < config.plane_min_extent
         ):
             continue
         # The camera sits at the origin: its side of the plane is where n . x - d has
