@@ -257,6 +257,14 @@ def _pair_counts(
     return np.asarray(m[:, a].multiply(m[:, b]).sum(axis=0)).ravel().astype(np.int64)
 
 
+def _mask_groups(tab: InstanceFrameTable, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For the selected table rows: a compact id per (frame, best mask) and the row's
+    instance. Two rows with one id show their instances on one mask of one frame."""
+    f, r, j = tab.frame[rows], tab.inst[rows], tab.best_mask[rows]
+    _, group = unique_inverse(f * (int(j.max(initial=0)) + 1) + j)
+    return group, r
+
+
 def _frames_apart(
     tab: InstanceFrameTable, cfg: MergeConfig, a: np.ndarray, b: np.ndarray
 ) -> np.ndarray:
@@ -266,11 +274,9 @@ def _frames_apart(
     whole evidence."""
     n_r = len(tab.n_points)
     seen = _seen(tab, cfg) & (tab.best_mask > 0)
-    f, r, j = tab.frame[seen], tab.inst[seen], tab.best_mask[seen]
-    n_f = int(f.max(initial=0)) + 1
-    both = _pair_counts(f, r, n_f, n_r, a, b)
-    span_j = int(j.max(initial=0)) + 1
-    _, group = unique_inverse(f * span_j + j)
+    f = tab.frame[seen]
+    group, r = _mask_groups(tab, seen)
+    both = _pair_counts(f, r, int(f.max(initial=0)) + 1, n_r, a, b)
     same = _pair_counts(group, r, int(group.max(initial=0)) + 1, n_r, a, b)
     return both - same
 
@@ -285,13 +291,10 @@ def pair_views(
     b = np.asarray(b, np.int64)
     if a.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    n_r = len(tab.n_points)
     clean = _seen(tab, cfg) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
-    f, r, j = tab.frame[clean], tab.inst[clean], tab.best_mask[clean]
-    together = np.zeros(a.size, np.int64)
-    if f.size:
-        _, group = unique_inverse(f * (int(j.max()) + 1) + j)
-        together = _pair_counts(group, r, int(group.max()) + 1, n_r, a, b)
+    group, r = _mask_groups(tab, clean)
+    n_groups = int(group.max(initial=-1)) + 1
+    together = _pair_counts(group, r, n_groups, len(tab.n_points), a, b)
     return together, _frames_apart(tab, cfg, a, b)
 
 
@@ -303,12 +306,10 @@ def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray,
     # rarely 40 % visible in the same frame.
     valid = tab.alpha > cfg.k_proj if cfg.min_support_ratio <= 0 else _seen(tab, cfg)
     clean = valid & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
-    f, r, j = tab.frame[clean], tab.inst[clean], tab.best_mask[clean]
-    if f.size == 0:
+    if not clean.any():
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    span_j = int(j.max()) + 1
-    _, group = unique_inverse(f * span_j + j)
-    ones = np.ones(f.size, np.int32)
+    group, r = _mask_groups(tab, clean)
+    ones = np.ones(r.size, np.int32)
     g = sparse.csr_matrix((ones, (group, r)), shape=(int(group.max()) + 1, n_r))
     support = (g.T @ g).tocoo()
     off = support.row < support.col

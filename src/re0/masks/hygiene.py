@@ -182,6 +182,15 @@ def split_at_depth_seams(
     return out
 
 
+def camera_points(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """(H, W, 3) float32 camera-frame points of a depth image (pinhole, OpenCV axes)."""
+    z = np.asarray(depth, np.float32)
+    h, w = z.shape
+    u = (np.arange(w, dtype=np.float32) - cx) / fx
+    v = (np.arange(h, dtype=np.float32) - cy) / fy
+    return np.stack([u[None, :] * z, v[:, None] * z, z], axis=-1)
+
+
 def depth_normals(
     depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, step: int = 1
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -193,9 +202,7 @@ def depth_normals(
     """
     z = np.asarray(depth, np.float32)
     h, w = z.shape
-    u = (np.arange(w, dtype=np.float32) - cx) / fx
-    v = (np.arange(h, dtype=np.float32) - cy) / fy
-    pts = np.stack([u[None, :] * z, v[:, None] * z, z], axis=-1)
+    pts = camera_points(z, fx, fy, cx, cy)
     dx = np.zeros_like(pts)
     dy = np.zeros_like(pts)
     dx[:, step:-step] = pts[:, 2 * step :] - pts[:, : -2 * step]
@@ -360,9 +367,7 @@ def split_off_plane(
     if big.size == 0:
         return lab
     z = np.asarray(depth, np.float32)
-    h, w = z.shape
-    u = (np.arange(w, dtype=np.float32) - k.cx) / k.fx
-    v = (np.arange(h, dtype=np.float32) - k.cy) / k.fy
+    cam = camera_points(z, k.fx, k.fy, k.cx, k.cy)
     pcfg = PlaneConfig(inlier_dist=config.plane_inlier_dist)
     rng = np.random.default_rng(0)
     out = lab.copy()
@@ -370,9 +375,8 @@ def split_off_plane(
     min_piece = config.min_piece_frac * lab.size
     for m in big:  # a handful of large masks per frame
         rows, cols = np.nonzero(lab == m)
-        zz = z[rows, cols]
-        ok = zz > 0
-        pts = np.stack([u[cols] * zz, v[rows] * zz, zz], axis=1).astype(np.float64)
+        ok = z[rows, cols] > 0
+        pts = cam[rows, cols].astype(np.float64)
         sample = pts[ok][:: st * st]
         if len(sample) < 50:
             continue

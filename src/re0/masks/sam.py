@@ -250,6 +250,12 @@ class TileLayout:
     scale_y: float
     scale_x: float
 
+    @property
+    def low_res(self) -> tuple[int, int]:
+        """(rows, cols) of the frame on the decoder's low-resolution mask grid (one cell
+        = 4 input pixels)."""
+        return max(1, self.rh // 4), max(1, self.rw // 4)
+
 
 def tile_origins(tile_size: tuple[int, int] | None) -> list[tuple[int, int]]:
     """Top-left corners of the tiles of one encoder input, row-major."""
@@ -406,6 +412,11 @@ def mask_overlaps(masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     flat = masks.reshape(masks.shape[0], -1).astype(np.float32)
     inter = flat @ flat.T
     return inter, np.diag(inter).copy()
+
+
+def mask_ious(inter: np.ndarray, area: np.ndarray) -> np.ndarray:
+    """Pairwise IoU from :func:`mask_overlaps`' intersections and areas."""
+    return inter / np.maximum(area[:, None] + area[None, :] - inter, 1.0)
 
 
 def paint_labels(masks: np.ndarray, min_area: int) -> np.ndarray:
@@ -668,7 +679,8 @@ class SamProvider:
         cfg = self.config
         multi = logits[:, 1:]
         stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
-        valid = multi[:, :, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold
+        a, b = lay.low_res
+        valid = multi[:, :, :a, :b] > cfg.mask_threshold
         return stab, valid, valid.mean(axis=(-2, -1))
 
     def _select(
@@ -747,7 +759,7 @@ class SamProvider:
         if cfg.part_color_dist > 0:
             # The frame on the decoder's low-resolution grid (one cell = 4 input pixels).
             lr = Image.fromarray(np.ascontiguousarray(color, dtype=np.uint8)).resize(
-                (max(1, lay.rw // 4), max(1, lay.rh // 4)), Image.Resampling.BILINEAR
+                lay.low_res[::-1], Image.Resampling.BILINEAR
             )
             color_lr = np.asarray(lr, dtype=np.float32) / 255.0
         gy, gx = lay.y0 // PATCH, lay.x0 // PATCH
@@ -817,7 +829,7 @@ class SamProvider:
             t0 = time.perf_counter()
             cl = np.stack(cand_logits)
             for i in consensus_picks(
-                cl[:, : max(1, lay.rh // 4), : max(1, lay.rw // 4)] > cfg.mask_threshold,
+                cl[:, : lay.low_res[0], : lay.low_res[1]] > cfg.mask_threshold,
                 np.asarray(cand_scores),
                 cfg.consensus_votes,
                 cfg.consensus_iou,
@@ -863,10 +875,7 @@ def consensus_picks(
     n = len(masks)
     if n < max(1, min_votes):
         return np.zeros(0, np.int64)
-    flat = masks.reshape(n, -1).astype(np.float32)
-    inter = flat @ flat.T
-    area = np.diag(inter)
-    same = inter / np.maximum(area[:, None] + area[None, :] - inter, 1.0) >= match_iou
+    same = mask_ious(*mask_overlaps(masks)) >= match_iou
     picks: list[int] = []
     free = np.ones(n, bool)
     for i in np.argsort(-np.asarray(scores), kind="stable"):  # loop over prompts
@@ -1007,8 +1016,7 @@ def resolve_masks(
     masks = np.stack(masks_list)
     scores = np.asarray(scores_list)
     inter, area = mask_overlaps(masks)
-    union = area[:, None] + area[None, :] - inter
-    iou = inter / np.maximum(union, 1.0)
+    iou = mask_ious(inter, area)
     # Greedy dedup by score (loop over masks, not pixels).
     keep: list[int] = []
     for i in np.argsort(-scores, kind="stable"):
