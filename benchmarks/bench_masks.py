@@ -103,10 +103,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene", type=Path, default=ROOT.parent / "shared/data/scene0378_00")
     ap.add_argument("--step", type=int, default=10)
     ap.add_argument("--size", default="240x320", help="HxW processing size")
-    ap.add_argument("--out", type=Path, default=Path("/tmp/re0_bench/masks_contact.png"))
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=Path("/tmp/re0_bench/masks_contact.png"),
+        help="contact sheet PNG (a folder: masks_contact.png in it)",
+    )
     ap.add_argument("--limit", type=int, default=0, help="only the first N frames (0 = all)")
     ap.add_argument("--set", nargs="*", default=[], help="SamConfig overrides field=value")
     args = ap.parse_args(argv)
+    if args.out.suffix.lower() != ".png":
+        args.out = args.out / "masks_contact.png"
     h, w = (int(v) for v in args.size.lower().split("x"))
     frames = load_frames(args.scene, args.step, (h, w))
     if args.limit:
