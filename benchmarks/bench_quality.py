@@ -12,8 +12,8 @@ views and approximate ground truth). Every scene runs each variant on the same m
 superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
 (no corner split), ``re0-offplane`` (with the per-frame off-plane split, off by
 default), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
-planar-instance cleanup), ``re0-nounions`` (no union proposals),
-``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
+planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-noparts``
+(no part penalty on the instance scores), ``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
 variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for
 every variant); ``sam`` masks come from the on-disk mask cache after the first run, so
 a rerun costs seconds.
@@ -83,6 +83,7 @@ VARIANTS = {
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
     "re0-noplanes": ("re0", {"planes.enabled": False}),
     "re0-nounions": ("re0", {"unions.enabled": False}),
+    "re0-noparts": ("re0", {"unions.part_penalty": 0.0}),
 }
 
 

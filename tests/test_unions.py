@@ -13,6 +13,7 @@ from re0.lift.unions import (
     UnionConfig,
     instance_moments,
     pair_spans,
+    part_scores,
     touching_pairs,
     union_masks,
     union_proposals,
@@ -55,10 +56,11 @@ def test_touching_pairs_finds_only_what_touches() -> None:
 def test_union_proposals_join_object_sized_pairs_below_their_parts() -> None:
     pts, lab, truth = _chairs()
     scores = np.array([0.9, 0.8, 0.7, 0.6])
-    pairs, u_scores, weights = union_proposals(pts, lab, scores, UnionConfig())
+    pairs, u_scores, weights, inst = union_proposals(pts, lab, scores, UnionConfig())
     # The chair's two parts are one object-sized union; box + bench spans 3.3 m.
     assert pairs.tolist() == [[1, 2]]
     assert np.allclose(u_scores, 0.1 * 0.8)
+    assert np.array_equal(inst, scores)  # no views, so no part penalty
     assert union_proposals(pts, lab, scores, UnionConfig(enabled=False))[0].shape == (0, 2)
     assert union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0))[0].shape == (2, 2)
 
@@ -94,14 +96,24 @@ def test_view_weight_counts_frames_together_and_apart() -> None:
     def views(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return pair_views(tab, MergeConfig(), pairs[:, 0] - 1, pairs[:, 1] - 1)
 
-    cfg = UnionConfig(max_extent=4.0)
-    pairs, u, w = union_proposals(pts, lab, scores, cfg, views)
+    cfg = UnionConfig(max_extent=4.0, part_penalty=0.0)
+    pairs, u, w, inst = union_proposals(pts, lab, scores, cfg, views)
     # Both unions are object-sized here; the chair's, seen together twice, now ranks
     # far above the box + bench, seen together never (before: 0.08 against 0.06).
     assert pairs.tolist() == [[1, 2], [3, 4]]
     assert np.allclose(w, [2.5 / 6, 0.5 / 6]) and np.allclose(u, 0.1 * np.array([0.8, 0.6]) * w)
+    assert np.array_equal(inst, scores)
     plain = union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0, view_weight=False), views)
     assert np.allclose(plain[2], 1.0) and np.allclose(plain[1], [0.08, 0.06])
+
+    # The part penalty: seat and back, joined in 2 of 5 views, lose 5/12 of their
+    # scores; box and bench, never joined, 1/12; the unions follow the new scores.
+    pairs, u, w, inst = union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0), views)
+    expect = scores * (1 - np.array([2.5, 2.5, 0.5, 0.5]) / 6)
+    assert np.allclose(inst, expect)
+    assert np.allclose(u, 0.1 * np.array([expect[1], expect[3]]) * w)
+    assert np.allclose(part_scores(pairs, scores, w, 0.5), scores * (1 - 0.5 * w[[0, 0, 1, 1]]))
+    assert np.array_equal(part_scores(pairs[:0], scores, w[:0], 1.0), scores)
 
 
 def test_unions_written_to_the_submission(tmp_path: Path) -> None:

@@ -64,6 +64,14 @@ class UnionConfig:
     most 1); over nine scenes with ``sam`` masks mean AP 0.539 -> 0.543, AP50 0.839 ->
     0.846 (docs/quality.md)."""
 
+    part_penalty: float = 1.0
+    """With ``view_weight``: scale each instance's own score by ``1 - part_penalty x`` the
+    highest view weight over the candidate unions it belongs to. That weight estimates how
+    often the views see the instance joined to a neighbour, that is, how likely it is a
+    part of a larger object rather than an object; a part ranked below the whole objects
+    costs less precision. Over nine scenes with ``sam`` masks mean AP 0.547 -> 0.555,
+    AP50 0.849 -> 0.859 (docs/quality.md). 0 = off."""
+
 
 def touching_pairs(
     points: np.ndarray, point_instance: np.ndarray, voxel: float
@@ -167,7 +175,7 @@ def union_proposals(
     scores: np.ndarray,
     config: UnionConfig | None = None,
     views: PairViews | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Touching, object-sized instance pairs and their union scores.
 
     Parameters
@@ -189,16 +197,18 @@ def union_proposals(
         Sorted descending.
     weights : (M,) float64
         The view weight in each score (see :func:`union_scores`).
+    instance_scores : (K,) float64
+        ``scores`` after ``part_penalty`` (the union scores are taken from these).
     """
     cfg = config or UnionConfig()
-    empty = np.zeros((0, 2), np.int32), np.zeros(0), np.zeros(0)
+    scores = np.asarray(scores, np.float64)
+    empty = np.zeros((0, 2), np.int32), np.zeros(0), np.zeros(0), scores
     if not cfg.enabled:
         return empty
     pairs, cells = touching_pairs(points, point_instance, cfg.voxel)
     pairs = pairs[cells >= cfg.min_contact]
     if pairs.shape[0] == 0:
         return empty
-    scores = np.asarray(scores, np.float64)
     n, mean, scatter = instance_moments(points, point_instance, int(scores.shape[0]))
     pairs = pairs[pair_spans(pairs, n, mean, scatter) <= cfg.max_extent]
     if pairs.shape[0] == 0:
@@ -206,9 +216,25 @@ def union_proposals(
     weights = np.ones(pairs.shape[0])
     if cfg.view_weight and views is not None:
         weights = view_share(*views(pairs))
+        scores = part_scores(pairs, scores, weights, cfg.part_penalty)
     u_scores = union_scores(pairs, scores, cfg.score_factor, weights)
     top = np.argsort(-u_scores, kind="stable")[: cfg.max_unions]
-    return pairs[top].astype(np.int32), u_scores[top], weights[top]
+    return pairs[top].astype(np.int32), u_scores[top], weights[top], scores
+
+
+def part_scores(
+    pairs: np.ndarray, scores: np.ndarray, weights: np.ndarray, penalty: float
+) -> np.ndarray:
+    """``scores x (1 - penalty x`` the highest weight of a pair holding the instance)``
+    (row k-1 for instance k; instances in no pair keep their score)."""
+    s = np.asarray(scores, np.float64)
+    if penalty <= 0 or len(pairs) == 0:
+        return s
+    top = np.zeros(s.shape[0])
+    p = np.asarray(pairs, np.int64).reshape(-1, 2) - 1
+    np.maximum.at(top, p[:, 0], weights)
+    np.maximum.at(top, p[:, 1], weights)
+    return s * (1.0 - penalty * top)
 
 
 def union_scores(
