@@ -12,11 +12,13 @@ views and approximate ground truth). Every scene runs each variant on the same m
 superpoint smoothing), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
 (no corner split), ``re0-offplane`` (with the per-frame off-plane split, off by
 default), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
-planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-noparts``
-(no part penalty on the instance scores), ``re0-nomerge``; ``--set stage.field=value`` overrides a config field in every re0
-variant (for sweeps; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for
-every variant); ``sam`` masks come from the on-disk mask cache after the first run, so
-a rerun costs seconds.
+planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-parts``
+(with the part penalty on the instance scores, off by default), ``re0-novis`` (no
+visibility weight), ``re0-noneighbours`` (no neighbour penalty), ``re0-oldscores``
+(neither, 0.7.0's scores), ``re0-nomerge``; ``--set stage.field=value`` overrides a
+config field in every re0 variant (for sweeps; ``sam.field`` sets a ``SamConfig``
+field of the ``sam`` masks for every variant); ``sam`` masks come from the on-disk mask
+cache after the first run, so a rerun costs seconds.
 
 Columns: ``inst`` predicted instances (``+uni`` union proposals beside them); ``objs``
 evaluated GT objects (walls and floor out); ``medIoU`` the median over objects of the
@@ -83,7 +85,13 @@ VARIANTS = {
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
     "re0-noplanes": ("re0", {"planes.enabled": False}),
     "re0-nounions": ("re0", {"unions.enabled": False}),
-    "re0-noparts": ("re0", {"unions.part_penalty": 0.0}),
+    "re0-parts": ("re0", {"unions.part_penalty": 1.0}),
+    "re0-novis": ("re0", {"filter.visibility_weight": False}),
+    "re0-noneighbours": ("re0", {"unions.neighbour_penalty": 0.0}),
+    "re0-oldscores": (
+        "re0",
+        {"filter.visibility_weight": False, "unions.neighbour_penalty": 0.0},
+    ),
 }
 
 

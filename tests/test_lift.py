@@ -220,3 +220,14 @@ def test_size_prior_ranks_fragments_below_whole_objects() -> None:
     out = size_prior(scores, n, 2000.0)
     assert out[0] < out[1] < out[2] and (out <= scores).all()
     assert np.allclose(size_prior(scores, n, 0.0), scores)
+
+
+def test_mean_visibility_averages_alpha_over_the_frames_seeing_an_instance() -> None:
+    from re0.lift.merge import mean_visibility
+
+    # Instance 1 (4 points): 3 of 4 visible in frame 0, 1 of 4 in frame 1, so
+    # (9/16 + 1/16) / (3/4 + 1/4) = 0.625: the better view counts more. Instance 2
+    # (2 points): both in frame 1 only; frames that see none of it do not count.
+    labels = np.array([1, 1, 1, 1, 2, 2], np.int32)
+    obs = [_obs(0, [0, 1, 2], [1, 1, 1]), _obs(1, [3, 4, 5], [1, 2, 2])]
+    np.testing.assert_allclose(mean_visibility(frame_table(labels, obs)), [0.625, 1.0])

@@ -59,9 +59,16 @@ def test_union_proposals_join_object_sized_pairs_below_their_parts() -> None:
     pairs, u_scores, weights, inst = union_proposals(pts, lab, scores, UnionConfig())
     # The chair's two parts are one object-sized union; box + bench spans 3.3 m.
     assert pairs.tolist() == [[1, 2]]
-    assert np.allclose(u_scores, 0.1 * 0.8)
-    assert np.array_equal(inst, scores)  # no views, so no part penalty
-    assert union_proposals(pts, lab, scores, UnionConfig(enabled=False))[0].shape == (0, 2)
+    # Seat and back have one candidate neighbour each: scores / sqrt(2); box and bench
+    # none. The union is scored from the new scores.
+    assert np.allclose(inst, scores * np.array([2**-0.5, 2**-0.5, 1, 1]))
+    assert np.allclose(u_scores, 0.1 * 0.8 * 2**-0.5)
+    plain = union_proposals(pts, lab, scores, UnionConfig(neighbour_penalty=0.0))
+    assert np.allclose(plain[1], 0.1 * 0.8) and np.array_equal(plain[3], scores)
+    off = union_proposals(pts, lab, scores, UnionConfig(enabled=False))
+    assert off[0].shape == (0, 2) and np.allclose(off[3], inst)  # still rescored
+    bare = UnionConfig(enabled=False, neighbour_penalty=0.0)
+    assert np.array_equal(union_proposals(pts, lab, scores, bare)[3], scores)
     assert union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0))[0].shape == (2, 2)
 
     # The split chair's best part (its back) matches the chair at IoU 0.54 only, so
@@ -96,19 +103,22 @@ def test_view_weight_counts_frames_together_and_apart() -> None:
     def views(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return pair_views(tab, MergeConfig(), pairs[:, 0] - 1, pairs[:, 1] - 1)
 
-    cfg = UnionConfig(max_extent=4.0, part_penalty=0.0)
+    cfg = UnionConfig(max_extent=4.0, neighbour_penalty=0.0)
     pairs, u, w, inst = union_proposals(pts, lab, scores, cfg, views)
     # Both unions are object-sized here; the chair's, seen together twice, now ranks
     # far above the box + bench, seen together never (before: 0.08 against 0.06).
     assert pairs.tolist() == [[1, 2], [3, 4]]
     assert np.allclose(w, [2.5 / 6, 0.5 / 6]) and np.allclose(u, 0.1 * np.array([0.8, 0.6]) * w)
     assert np.array_equal(inst, scores)
-    plain = union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0, view_weight=False), views)
+    plain = union_proposals(
+        pts, lab, scores, UnionConfig(max_extent=4.0, view_weight=False, neighbour_penalty=0), views
+    )
     assert np.allclose(plain[2], 1.0) and np.allclose(plain[1], [0.08, 0.06])
 
     # The part penalty: seat and back, joined in 2 of 5 views, lose 5/12 of their
     # scores; box and bench, never joined, 1/12; the unions follow the new scores.
-    pairs, u, w, inst = union_proposals(pts, lab, scores, UnionConfig(max_extent=4.0), views)
+    cfg = UnionConfig(max_extent=4.0, part_penalty=1.0, neighbour_penalty=0.0)
+    pairs, u, w, inst = union_proposals(pts, lab, scores, cfg, views)
     expect = scores * (1 - np.array([2.5, 2.5, 0.5, 0.5]) / 6)
     assert np.allclose(inst, expect)
     assert np.allclose(u, 0.1 * np.array([expect[1], expect[3]]) * w)

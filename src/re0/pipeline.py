@@ -23,6 +23,7 @@ from re0.lift.merge import (
     MergeConfig,
     frame_table,
     instance_scores,
+    mean_visibility,
     merge_instances,
     pair_views,
 )
@@ -98,11 +99,14 @@ class SegmentConfig:
             self.align.passes = 1
             self.filter.fill_radius = 0.0
             self.filter.size_scale = 0.0
+            self.filter.visibility_weight = False
             self.superpoints.enabled = False
             self.hygiene.split_depth_edges = False
             self.hygiene.split_corners = False
             self.planes.enabled = False
             self.unions.enabled = False
+            self.unions.neighbour_penalty = 0.0
+            self.unions.part_penalty = 0.0
             self.read.min_frames = 0
         return self
 
@@ -367,6 +371,8 @@ def segment(
     tab = frame_table(kept, observations)
     raw_scores = instance_scores(tab, cfg.merge.k_proj)
     raw_scores = size_prior(raw_scores, tab.n_points, cfg.filter.size_scale)
+    if cfg.filter.visibility_weight:
+        raw_scores = raw_scores * mean_visibility(tab)
     score_by_label = np.zeros(int(kept.max(initial=0)) + 1)
     score_by_label[tab.instance_ids] = raw_scores
     point_instance, old_ids = relabel(kept, score_by_label)

@@ -27,6 +27,16 @@ class FilterConfig:
     (about 0.63 at this many points, 0.14 at 300). Points, so it depends on the cloud's
     density (ScanNet meshes: about 1 cm). 0 = off (the paper's score)."""
 
+    visibility_weight: bool = True
+    """re0: the instance score is also multiplied by its visibility: the share of its
+    points visible in a frame, averaged over the frames that see any of them, each
+    weighted by that share (:func:`re0.lift.merge.mean_visibility`). A whole object shows
+    a large part of itself whenever it is well in view; a fragment split off behind or
+    under something, or an instance whose points straggle far, shows little of itself at
+    a time. With ``UnionConfig.neighbour_penalty``, over nine scenes with ``sam`` masks
+    mean AP 0.547 -> 0.587; eight synthetic rooms never used for tuning 0.525 -> 0.574
+    (docs/quality.md, "Scores"). ``False``: the paper's score."""
+
 
 def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:
     """Set labels of instances with fewer than ``min_points`` points to 0. (N,) int32."""

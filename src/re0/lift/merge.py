@@ -400,6 +400,19 @@ def union_min(ids: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return comp_min[comp]
 
 
+def mean_visibility(tab: InstanceFrameTable) -> np.ndarray:
+    """Per instance the mean of alpha (the share of its points visible in a frame) over
+    the frames seeing any of its points, each frame weighted by its own alpha:
+    ``sum(alpha^2) / sum(alpha)``. The weights keep frames that catch a sliver of an
+    object at the image border from dragging the mean down, which with few views made
+    the plain mean noisy (scene0470_00 at frame step 5: AP 0.294 plain, 0.367 weighted,
+    0.343 without the factor). Shape (I,), float64 in [0, 1]."""
+    n = len(tab.n_points)
+    a = tab.alpha
+    total = np.bincount(tab.inst, weights=a, minlength=n)
+    return np.bincount(tab.inst, weights=a * a, minlength=n) / np.maximum(total, 1e-12)
+
+
 def instance_scores(tab: InstanceFrameTable, k_proj: float) -> np.ndarray:
     """Multi-view confidence per instance: the mean mask score beta over the frames where
     the instance is valid (alpha > k_proj), shrunk towards 0 for instances seen in few

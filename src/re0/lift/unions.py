@@ -32,7 +32,8 @@ class UnionConfig:
 
     enabled: bool = True
     """Add union proposals to the submission: a low-scored second guess for objects the
-    2D masks split (the paper outputs the disjoint instances only)."""
+    2D masks split (the paper outputs the disjoint instances only). Off, the candidate
+    pairs are still found when ``neighbour_penalty`` or ``part_penalty`` needs them."""
 
     voxel: float = 0.04
     """Contact grid in metres: two instances touch where points of both fall into
@@ -64,13 +65,21 @@ class UnionConfig:
     most 1); over nine scenes with ``sam`` masks mean AP 0.539 -> 0.543, AP50 0.839 ->
     0.846 (docs/quality.md)."""
 
-    part_penalty: float = 1.0
+    part_penalty: float = 0.0
     """With ``view_weight``: scale each instance's own score by ``1 - part_penalty x`` the
-    highest view weight over the candidate unions it belongs to. That weight estimates how
-    often the views see the instance joined to a neighbour, that is, how likely it is a
-    part of a larger object rather than an object; a part ranked below the whole objects
-    costs less precision. Over nine scenes with ``sam`` masks mean AP 0.547 -> 0.555,
-    AP50 0.849 -> 0.859 (docs/quality.md). 0 = off."""
+    highest view weight over the candidate unions it belongs to (how often the views see
+    it joined to a neighbour: how likely it is a part of a larger object). On its own
+    (1.0) it lifts mean AP over nine scenes with ``sam`` masks from 0.547 to 0.554, but
+    beside ``neighbour_penalty`` and ``FilterConfig.visibility_weight`` it adds nothing
+    (0.594 -> 0.593; eight held-out rooms 0.582 -> 0.581), so it is off
+    (docs/quality.md, "Scores"). 0 = off."""
+
+    neighbour_penalty: float = 0.5
+    """Also scale each instance's score by ``(1 + d) ** -neighbour_penalty``, d = the
+    number of candidate unions it belongs to (touching, object-sized neighbours): a
+    fragment among fragments has many, a whole object few. With
+    ``FilterConfig.visibility_weight``, over nine scenes with ``sam`` masks mean AP
+    0.547 -> 0.594, AP50 0.849 -> 0.888 (docs/quality.md, "Scores"). 0 = off."""
 
 
 def touching_pairs(
@@ -198,12 +207,13 @@ def union_proposals(
     weights : (M,) float64
         The view weight in each score (see :func:`union_scores`).
     instance_scores : (K,) float64
-        ``scores`` after ``part_penalty`` (the union scores are taken from these).
+        ``scores`` after ``part_penalty`` and ``neighbour_penalty`` (the union scores
+        are taken from these).
     """
     cfg = config or UnionConfig()
     scores = np.asarray(scores, np.float64)
     empty = np.zeros((0, 2), np.int32), np.zeros(0), np.zeros(0), scores
-    if not cfg.enabled:
+    if not cfg.enabled and cfg.neighbour_penalty <= 0 and cfg.part_penalty <= 0:
         return empty
     pairs, cells = touching_pairs(points, point_instance, cfg.voxel)
     pairs = pairs[cells >= cfg.min_contact]
@@ -217,6 +227,12 @@ def union_proposals(
     if cfg.view_weight and views is not None:
         weights = view_share(*views(pairs))
         scores = part_scores(pairs, scores, weights, cfg.part_penalty)
+    if cfg.neighbour_penalty > 0:
+        degree = np.bincount(pairs.ravel() - 1, minlength=scores.shape[0])
+        scores = scores * (1.0 + degree) ** -cfg.neighbour_penalty
+    if not cfg.enabled:
+        # No proposals submitted; the candidates still rescored the instances.
+        return empty[:3] + (scores,)
     u_scores = union_scores(pairs, scores, cfg.score_factor, weights)
     top = np.argsort(-u_scores, kind="stable")[: cfg.max_unions]
     return pairs[top].astype(np.int32), u_scores[top], weights[top], scores
