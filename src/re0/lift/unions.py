@@ -71,7 +71,7 @@ class UnionConfig:
     it joined to a neighbour: how likely it is a part of a larger object). On its own
     (1.0) it lifts mean AP over nine scenes with ``sam`` masks from 0.547 to 0.554, but
     beside ``neighbour_penalty`` and ``FilterConfig.visibility_weight`` it adds nothing
-    (0.594 -> 0.593; eight held-out rooms 0.582 -> 0.581), so it is off
+    (0.587 -> 0.585; eight held-out rooms 0.574 -> 0.576), so it is off
     (docs/quality.md, "Scores"). 0 = off."""
 
     neighbour_penalty: float = 0.5
@@ -79,7 +79,8 @@ class UnionConfig:
     number of candidate unions it belongs to (touching, object-sized neighbours): a
     fragment among fragments has many, a whole object few. With
     ``FilterConfig.visibility_weight``, over nine scenes with ``sam`` masks mean AP
-    0.547 -> 0.594, AP50 0.849 -> 0.888 (docs/quality.md, "Scores"). 0 = off."""
+    0.547 -> 0.587, AP50 0.849 -> 0.887; without it 0.558 (docs/quality.md, "Scores").
+    0 = off."""
 
 
 def touching_pairs(
