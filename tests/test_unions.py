@@ -17,6 +17,7 @@ from re0.lift.unions import (
     touching_pairs,
     union_masks,
     union_proposals,
+    union_scores,
     view_share,
 )
 from re0.outputs import write_segmentation
@@ -157,3 +158,43 @@ def test_pair_spans_match_the_union_computed_from_its_points() -> None:
     seg = np.c_[np.linspace(0, 1.5, 2001), np.zeros((2001, 2))]
     n, mean, scatter = instance_moments(seg, np.r_[np.ones(1000), np.full(1001, 2)].astype(int), 2)
     assert abs(pair_spans(np.array([[1, 2]]), n, mean, scatter)[0] - 1.5) < 0.01
+
+
+def test_rescoring_only_reorders_and_unions_follow(tmp_path: Path) -> None:
+    """The visibility weight and the neighbour penalty change scores, never the
+    labelling: the same point groups come out, renumbered by the new scores, and the
+    unions name the same groups and are scored from the new instance scores (as the
+    submission recomputes them)."""
+    from re0.masks.providers import make_provider
+    from re0.pipeline import SegmentConfig, segment
+    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.synth import SynthConfig, write_scene
+
+    root = tmp_path / "room"
+    cfg_s = SynthConfig(seed=0, frames=40, color_size=(120, 160), depth_size=(60, 80))
+    write_scene(root, cfg_s)
+    read = ReadConfig(frame_step=1)
+    sc = read_scannet(root, read)
+
+    def run(new: bool):  # noqa: ANN202
+        cfg = SegmentConfig(embedder="none")
+        cfg.read = read
+        cfg.superpoints.cache = False
+        cfg.filter.visibility_weight = new
+        cfg.unions.neighbour_penalty = 0.5 if new else 0.0
+        return segment(sc, make_provider("oracle-noisy", sc), cfg, progress=False)
+
+    new, old = run(True), run(False)
+    assert (np.diff(new.scores) <= 0).all() and not np.allclose(new.scores, old.scores)
+    # Same partition: each new id maps to exactly one old id and back.
+    pairs = np.unique(np.stack([new.point_instance, old.point_instance], 1), axis=0)
+    assert len(pairs) == len(np.unique(new.point_instance)) == len(np.unique(old.point_instance))
+    to_old = np.zeros(new.n_instances + 1, np.int64)
+    to_old[pairs[:, 0]] = pairs[:, 1]
+    assert new.unions.shape[0] > 0
+    assert {tuple(sorted(p)) for p in to_old[new.unions].tolist()} == {
+        tuple(p) for p in old.unions.tolist()
+    }
+    assert (new.unions[:, 0] < new.unions[:, 1]).all()
+    u = union_scores(new.unions, new.scores, UnionConfig().score_factor, new.union_weights)
+    np.testing.assert_allclose(new.union_scores, u)

@@ -386,13 +386,14 @@ def segment(
     def views(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return pair_views(tab, cfg.merge, rows[pairs[:, 0] - 1], rows[pairs[:, 1] - 1])
 
-    unions, union_scores, union_weights, part = union_proposals(
+    unions, union_scores, union_weights, rescored = union_proposals(
         points, point_instance, scores, cfg.unions, views
     )
-    if not np.array_equal(part, scores):
-        # The part penalty reorders instances: renumber them by it, unions with them.
-        point_instance, order = relabel(point_instance, np.r_[0.0, part])
-        scores = part[order - 1]
+    if not np.array_equal(rescored, scores):
+        # The neighbour (and part) penalties reorder the instances: renumber them by
+        # the new scores, and the unions' instance ids with them.
+        point_instance, order = relabel(point_instance, np.r_[0.0, rescored])
+        scores = rescored[order - 1]
         new_id = np.zeros(order.size + 1, np.int32)
         new_id[order] = np.arange(1, order.size + 1, dtype=np.int32)
         unions = np.sort(new_id[unions], axis=1).astype(np.int32)
