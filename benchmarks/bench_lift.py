@@ -76,10 +76,8 @@ def run_one(
     res = segment(sc, provider, cfg, progress=False)
     total = time.perf_counter() - t0
     s = res.seconds
-    lift = sum(
-        s.get(k, 0.0) for k in ("project", "align", "superpoints", "merge", "planes", "unions")
-    )
     all_3d = sum(s.get(k, 0.0) for k in LIFT_STAGES)
+    lift = all_3d - s.get("filter", 0.0)  # as in the earlier figures
     return {
         "frames": len(sc.frame_ids),
         "points": sc.n_points,

@@ -28,10 +28,7 @@ def _dense(x: np.ndarray) -> bool:
 
 def unique_ids(x: np.ndarray) -> np.ndarray:
     """``np.unique(x)`` for an integer array (counted when the ids are small)."""
-    x = np.asarray(x).ravel()
-    if not _dense(x):
-        return np.unique(x)
-    return np.flatnonzero(np.bincount(x)).astype(x.dtype)
+    return unique_counts(x)[0]
 
 
 def unique_counts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,14 +44,8 @@ def unique_counts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def unique_inverse(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(x, return_inverse=True)`` with the inverse as a flat int64 array."""
-    x = np.asarray(x).ravel()
-    if not _dense(x):
-        u, inv = np.unique(x, return_inverse=True)
-        return u, inv.ravel().astype(np.int64)
-    present = np.bincount(x) > 0
-    u = np.flatnonzero(present)
-    lut = np.cumsum(present) - 1  # id -> its rank among the present ids
-    return u.astype(x.dtype), lut[x].astype(np.int64)
+    u, inv, _ = unique_inverse_counts(x)
+    return u, inv
 
 
 def unique_inverse_counts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -66,7 +57,7 @@ def unique_inverse_counts(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     counts = np.bincount(x)
     present = counts > 0
     u = np.flatnonzero(present)
-    lut = np.cumsum(present) - 1
+    lut = np.cumsum(present) - 1  # id -> its rank among the present ids
     return u.astype(x.dtype), lut[x].astype(np.int64), counts[u].astype(np.int64)
 
 

@@ -375,28 +375,27 @@ def segment(
         raw_scores = raw_scores * mean_visibility(tab)
     score_by_label = np.zeros(int(kept.max(initial=0)) + 1)
     score_by_label[tab.instance_ids] = raw_scores
-    point_instance, old_ids = relabel(kept, score_by_label)
-    scores = score_by_label[old_ids]
     seconds["filter"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    # Table rows of the final instances (``tab`` holds the labels before renumbering).
-    rows = np.searchsorted(tab.instance_ids, old_ids)
 
     def views(pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return pair_views(tab, cfg.merge, rows[pairs[:, 0] - 1], rows[pairs[:, 1] - 1])
+        rows = np.searchsorted(tab.instance_ids, pairs)  # labels -> table rows
+        return pair_views(tab, cfg.merge, rows[:, 0], rows[:, 1])
 
+    # On the labels as they are (row l-1 = label l): the union candidates also rescore
+    # the instances (neighbour penalty), so they are numbered once, afterwards.
     unions, union_scores, union_weights, rescored = union_proposals(
-        points, point_instance, scores, cfg.unions, views
+        points, kept, score_by_label[1:], cfg.unions, views
     )
-    if not np.array_equal(rescored, scores):
-        # The neighbour (and part) penalties reorder the instances: renumber them by
-        # the new scores, and the unions' instance ids with them.
-        point_instance, order = relabel(point_instance, np.r_[0.0, rescored])
-        scores = rescored[order - 1]
-        new_id = np.zeros(order.size + 1, np.int32)
-        new_id[order] = np.arange(1, order.size + 1, dtype=np.int32)
-        unions = np.sort(new_id[unions], axis=1).astype(np.int32)
+    point_instance, old_ids = relabel(kept, np.r_[0.0, rescored])
+    scores = rescored[old_ids - 1]
+    new_id = np.zeros(len(score_by_label), np.int32)
+    new_id[old_ids] = np.arange(1, old_ids.size + 1, dtype=np.int32)
+    unions = np.sort(new_id[unions], axis=1).astype(np.int32)
+    # Best first, ties by the final instance ids (as if found on the final labels).
+    order = np.lexsort((unions[:, 1], unions[:, 0], -union_scores))
+    unions, union_scores, union_weights = unions[order], union_scores[order], union_weights[order]
     seconds["unions"] = time.perf_counter() - t0
 
     counts = {

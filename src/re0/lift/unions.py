@@ -192,7 +192,7 @@ def union_proposals(
     ----------
     points : (N, 3) float
     point_instance : (N,) int
-        1..K, 0 = none.
+        1..K, 0 = none (not every id need be present).
     scores : (K,) float
         Score of instance k at row k-1.
     config : UnionConfig

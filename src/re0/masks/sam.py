@@ -784,6 +784,18 @@ class SamProvider:
         cand_logits: list[np.ndarray] = []  # failing large tokens, for the consensus
         cand_scores: list[float] = []
 
+        def keep(up: np.ndarray, score: float) -> int:
+            """Clean one upsampled mask and keep it if its area is within the limits;
+            returns the area (0 = not kept)."""
+            m = clean_mask(up, min_region)
+            area = int(m.sum())
+            if area < min_mask or area > max_mask:
+                return 0
+            kept_masks.append(m)
+            kept_scores.append(score)
+            painted[m] = True
+            return area
+
         def accept(
             xy: np.ndarray, fine: np.ndarray | None, stability: float | None = None
         ) -> list[tuple[np.ndarray, int]]:
@@ -802,14 +814,8 @@ class SamProvider:
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
                 score = iou[sel, tok] * stats[0][sel, tok - 1]
                 for j in range(len(sel)):
-                    m = clean_mask(up[j], min_region)
-                    area = int(m.sum())
-                    if area < min_mask or area > max_mask:
-                        continue
-                    kept_masks.append(m)
-                    kept_scores.append(float(score[j]))
-                    painted[m] = True
-                    new.append((m, area))
+                    if area := keep(up[j], float(score[j])):
+                        new.append((kept_masks[-1], area))
             self.stats.post_s += time.perf_counter() - t0
             return new
 
@@ -834,11 +840,10 @@ class SamProvider:
                 cfg.consensus_votes,
                 cfg.consensus_iou,
             ):
-                m = clean_mask(upsample_logits(cl[i : i + 1], shape, lay)[0] > 0, min_region)
-                if min_mask <= int(m.sum()) <= max_mask:
-                    kept_masks.append(m)
-                    kept_scores.append(cand_scores[i])
-                    painted[m] = True
+                keep(
+                    upsample_logits(cl[i : i + 1], shape, lay)[0] > cfg.mask_threshold,
+                    cand_scores[i],
+                )
             self.stats.post_s += time.perf_counter() - t0
         if cfg.gap_prompts > 0:
             # Regions no mask reached (between grid points, or where every token
