@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_quality.py [--scenes synth3,scene0470_00]
         [--masks oracle,oracle-noisy,sam] [--frame-step 10]
         [--variants paper,re0,re0-nosp] [--set superpoints.max_color_diff=0.1 ...]
-        [--key-motion 0.1,8]
+        [--key-motion 0.1,8] [--pose-noise 1.0,0.02]
 
 Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
 system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
@@ -25,6 +25,13 @@ evaluated GT objects (walls and floor out); ``medIoU`` the median over objects o
 best IoU with any instance; ``split`` objects that two or more instances each hold
 >= 20 % of (under-merged); ``merged`` objects sharing an instance that holds >= 20 % of
 another object too (over-merged); ``unasg`` share of the objects' points no instance holds.
+
+``--pose-noise DEGREES,METRES[,DRAW]`` multiplies every frame's camera-to-world pose by a
+random rigid motion (rotation about a random axis by an angle of standard deviation
+DEGREES, translation of standard deviation METRES per axis, drawn from the frame id and
+DRAW, default 0, so every variant and rerun sees the same poses): the registration error
+of a real scan, with the image, the depth and the masks left as they are. One draw moves
+AP by several hundredths; average a few.
 """
 
 from __future__ import annotations
@@ -54,6 +61,31 @@ def scene_dir(name: str) -> Path | None:
         return d
     d = SHARED / name
     return d if d.is_dir() else None
+
+
+def perturbed_poses(scene: Any, degrees: float, metres: float, draw: int = 0) -> Any:
+    """``scene`` with every frame's pose moved by a small random rigid motion (seeded by
+    the frame id and ``draw``)."""
+    import dataclasses
+
+    import numpy as np
+
+    load = scene.load_frame
+
+    def load_perturbed(fid: int) -> Any:
+        frame = load(fid)
+        rng = np.random.default_rng([draw, fid])
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        angle = np.deg2rad(rng.normal() * degrees)
+        motion = np.eye(4)
+        # Rodrigues' formula.
+        motion[:3, :3] = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+        motion[:3, 3] = rng.normal(size=3) * metres
+        return dataclasses.replace(frame, pose=frame.pose @ motion)
+
+    return dataclasses.replace(scene, load_frame=load_perturbed)
 
 
 def parse_sets(items: list[str]) -> dict[str, object]:
@@ -103,6 +135,7 @@ def run(
     overrides: dict[str, object],
     key_motion: tuple[float, float] | None = None,
     min_frames: int = 0,
+    pose_noise: tuple[float, float, int] | None = None,
 ) -> dict[str, float]:
     from re0.evaluate.diagnostics import diagnose
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
@@ -120,6 +153,8 @@ def run(
         stage, name = key.split(".")
         setattr(getattr(cfg, stage), name, value)
     sc = read_scannet(scene, cfg.read)
+    if pose_noise is not None:
+        sc = perturbed_poses(sc, *pose_noise)
     prov = mask_provider(masks, sc, sam_fields)
     t0 = time.perf_counter()
     res = segment(sc, prov, cfg, progress=False)
@@ -165,6 +200,13 @@ def main() -> int:
         metavar="METRES,DEGREES",
         help="key frames by camera motion, every variant (after --frame-step)",
     )
+    ap.add_argument(
+        "--pose-noise",
+        default=None,
+        metavar="DEGREES,METRES[,DRAW]",
+        help="perturb every frame's pose by a random rigid motion of these standard "
+        "deviations (DRAW picks the random draw, default 0)",
+    )
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE")
     args = ap.parse_args()
     # The reader says once per scene when --min-frames shrinks the step; the header says it.
@@ -174,6 +216,10 @@ def main() -> int:
     if args.key_motion:
         move, turn = (float(v) for v in args.key_motion.split(","))
         key_motion = (move, turn)
+    pose_noise = None
+    if args.pose_noise:
+        vals = args.pose_noise.split(",")
+        pose_noise = (float(vals[0]), float(vals[1]), int(vals[2]) if len(vals) > 2 else 0)
     head = (
         f"{'scene':<14}{'masks':<14}{'variant':<12}{'AP':>7}{'AP50':>7}{'AP25':>7}"
         f"{'inst':>6}{'+uni':>5}{'objs':>5}{'medIoU':>7}{'split':>6}{'merged':>7}{'unasg':>6}"
@@ -181,6 +227,8 @@ def main() -> int:
     )
     keys = f", key motion {key_motion}" if key_motion else ""
     keys += f", at least {args.min_frames} frames" if args.min_frames else ""
+    if pose_noise:
+        keys += f", pose noise {pose_noise[0]} deg / {pose_noise[1]} m (draw {pose_noise[2]})"
     print(f"class-agnostic ScanNet AP, frame step {args.frame_step}{keys}; overrides: {overrides}")
     print(head)
     print("-" * len(head))
@@ -191,7 +239,16 @@ def main() -> int:
             continue
         for masks in args.masks.split(","):
             for variant in args.variants.split(","):
-                r = run(d, masks, variant, args.frame_step, overrides, key_motion, args.min_frames)
+                r = run(
+                    d,
+                    masks,
+                    variant,
+                    args.frame_step,
+                    overrides,
+                    key_motion,
+                    args.min_frames,
+                    pose_noise,
+                )
                 print(
                     f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
                     f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unions']:>5d}{r['objects']:>5d}"
