@@ -10,14 +10,18 @@ of the process that ran it. Masks come from a cache made once (``classical`` mas
 real scans, ground-truth images for the synthetic scene), so mask time is not in the
 3D figures. Each scene runs in its own process so that peak memory is its own.
 ``--methods`` runs each scene with every listed method (``paper`` = the paper's 3D
-core; 3D / paper = the method's 3D seconds over the paper's); ``--cold`` builds
+core, ``re0+poses`` = re0 with ``--refine-poses``; 3D / paper = the method's 3D seconds
+over the paper's); ``--cold`` builds
 superpoints without their on-disk cache (a first run on a new cloud). ``--masks sam``
 lifts the ``sam`` masks of real scans instead (from the mask cache, made on the first
 run, which is not timed: a warm-up run per method precedes the timed ones);
 ``--repeat N`` times every method N times, alternating, and reports the median run.
 ``3D s`` is projection to unions without the filter stage (as in earlier figures);
 ``all 3D`` adds the filter stage (small-instance filter, re0's fill of unlabelled points,
-scores), and ``all / paper`` is its ratio to the paper pipeline's.
+scores), and ``all / paper`` is its ratio to the paper pipeline's. The stage times of
+work on the second thread (mask hygiene, ``--refine-poses``) are its own time, so they
+may add up to more than the wall time; ``total s`` is the wall time of the whole
+``segment`` call (frame decoding included, masks from the cache).
 """
 
 from __future__ import annotations
@@ -59,9 +63,12 @@ def run_one(
     from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
     from re0.scene.scannet import ReadConfig, read_scannet
 
-    cfg = SegmentConfig(method=method)
+    base, _, extra = method.partition("+")
+    cfg = SegmentConfig(method=base)
     cfg.read = ReadConfig(frame_step=frame_step, min_frames=0)
     cfg.apply_method()
+    # "re0+poses": with the per-frame pose refinement (--refine-poses).
+    cfg.registration.enabled = extra == "poses"
     cfg.superpoints.cache = not cold
     sc = read_scannet(scene_dir, cfg.read)
     if masks == "sam":
@@ -145,10 +152,10 @@ def main() -> int:
             rows.append((name, method, sorted(rs, key=lambda r: r["all_3d"])[len(rs) // 2]))
 
     head = (
-        f"{'scene':<14}{'method':<7}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}"
+        f"{'scene':<14}{'method':<10}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}"
         f"{'align':>7}"
         f"{'superpt':>8}{'merge':>7}{'3D s':>7}{'3D/read':>8}{'Mpt*fr/s':>9}{'peak MB':>8}"
-        f"{'3D/paper':>9}{'all 3D':>7}{'all/paper':>10}"
+        f"{'3D/paper':>9}{'all 3D':>7}{'all/paper':>10}{'total s':>8}"
     )
     cache = "superpoints built (no cache)" if args.cold else "superpoint cache used"
     print(
@@ -164,9 +171,9 @@ def main() -> int:
         rel += f"{r['all_3d']:>7.2f}"
         rel += f"{r['all_3d'] / p['all_3d']:>10.2f}" if p else f"{'-':>10}"
         print(
-            f"{name:<14}{method:<7}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
+            f"{name:<14}{method:<10}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
             f"{r['align']:>7.2f}{r['superpoints']:>8.2f}{r['merge']:>7.2f}{r['lift']:>7.2f}{r['ratio']:>8.2f}"
-            f"{r['pf_per_s'] / 1e6:>9.1f}{r['peak_mb']:>8.0f}{rel}"
+            f"{r['pf_per_s'] / 1e6:>9.1f}{r['peak_mb']:>8.0f}{rel}{r['total']:>8.2f}"
         )
     return 0
 

@@ -15,7 +15,8 @@ default), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
 planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-parts``
 (with the part penalty on the instance scores, off by default), ``re0-novis`` (no
 visibility weight), ``re0-noneighbours`` (no neighbour penalty), ``re0-oldscores``
-(neither, 0.7.0's scores), ``re0-nomerge``; ``--set stage.field=value`` overrides a
+(neither, 0.7.0's scores), ``re0-nomerge``, ``re0-poses`` (with the per-frame pose
+refinement, ``--refine-poses``, off by default); ``--set stage.field=value`` overrides a
 config field in every re0 variant (for sweeps; ``sam.field`` sets a ``SamConfig``
 field of the ``sam`` masks for every variant); ``sam`` masks come from the on-disk mask
 cache after the first run, so a rerun costs seconds.
@@ -63,31 +64,6 @@ def scene_dir(name: str) -> Path | None:
     return d if d.is_dir() else None
 
 
-def perturbed_poses(scene: Any, degrees: float, metres: float, draw: int = 0) -> Any:
-    """``scene`` with every frame's pose moved by a small random rigid motion (seeded by
-    the frame id and ``draw``)."""
-    import dataclasses
-
-    import numpy as np
-
-    load = scene.load_frame
-
-    def load_perturbed(fid: int) -> Any:
-        frame = load(fid)
-        rng = np.random.default_rng([draw, fid])
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        angle = np.deg2rad(rng.normal() * degrees)
-        motion = np.eye(4)
-        # Rodrigues' formula.
-        motion[:3, :3] = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-        motion[:3, 3] = rng.normal(size=3) * metres
-        return dataclasses.replace(frame, pose=frame.pose @ motion)
-
-    return dataclasses.replace(scene, load_frame=load_perturbed)
-
-
 def parse_sets(items: list[str]) -> dict[str, object]:
     """``--set KEY=VALUE`` arguments (VALUE is JSON) as a dict."""
     return {k: json.loads(v) for k, _, v in (item.partition("=") for item in items)}
@@ -111,6 +87,7 @@ VARIANTS = {
     "re0": ("re0", {}),
     "re0-nosp": ("re0", {"superpoints.enabled": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
+    "re0-poses": ("re0", {"registration.enabled": True}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nocorners": ("re0", {"hygiene.split_corners": False}),
     "re0-offplane": ("re0", {"hygiene.split_off_plane": True}),
@@ -154,7 +131,9 @@ def run(
         setattr(getattr(cfg, stage), name, value)
     sc = read_scannet(scene, cfg.read)
     if pose_noise is not None:
-        sc = perturbed_poses(sc, *pose_noise)
+        from re0.lift.registration import perturb_poses
+
+        sc = perturb_poses(sc, *pose_noise)
     prov = mask_provider(masks, sc, sam_fields)
     t0 = time.perf_counter()
     res = segment(sc, prov, cfg, progress=False)

@@ -25,6 +25,7 @@ from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
 from re0.lift.planes import PlaneConfig
 from re0.lift.projection import ProjectionConfig
+from re0.lift.registration import RegistrationConfig
 from re0.lift.superpoints import SuperpointConfig
 from re0.lift.unions import UnionConfig
 from re0.masks.hygiene import HygieneConfig
@@ -131,6 +132,11 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         type=float,
         default=ProjectionConfig.depth_rel_tol,
         help=doc(ProjectionConfig, "depth_rel_tol"),
+    )
+    g.add_argument(
+        "--refine-poses",
+        action="store_true",
+        help=doc(RegistrationConfig, "enabled") + " Either method (docs/quality.md).",
     )
     g.add_argument(
         "--k-align", type=float, default=AlignConfig.k_align, help=doc(AlignConfig, "k_align")
@@ -243,6 +249,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     )
     cfg.source = source_config(args)
     cfg.projection = ProjectionConfig(depth_tol=args.depth_tol, depth_rel_tol=args.depth_rel_tol)
+    cfg.registration = RegistrationConfig(enabled=getattr(args, "refine_poses", False))
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)

@@ -7,7 +7,7 @@ point indices, their mask ids and pixels) behind for the merge module.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -29,6 +29,7 @@ from re0.lift.merge import (
 )
 from re0.lift.planes import PlaneConfig, detach_from_planes
 from re0.lift.projection import ProjectionConfig, project
+from re0.lift.registration import RegistrationConfig, refine_pose
 from re0.lift.superpoints import (
     SuperpointConfig,
     cached_superpoints,
@@ -45,7 +46,7 @@ from re0.scene.types import Frame, Scene, SceneError
 from re0.semantics.fusion import FusionConfig
 
 METHODS = ("re0", "paper")
-LIFT_STAGES = ("project", "align", "superpoints", "merge", "planes", "filter", "unions")
+LIFT_STAGES = ("register", "project", "align", "superpoints", "merge", "planes", "filter", "unions")
 """The 3D stages' keys in ``SegmentResult.seconds`` (besides ``read`` and ``masks``)."""
 
 
@@ -58,6 +59,7 @@ class SegmentConfig:
 
     read: ReadConfig = field(default_factory=ReadConfig)
     source: SourceConfig = field(default_factory=SourceConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
@@ -232,13 +234,15 @@ def _cleaned_batches(
     cfg: SegmentConfig,
     seconds: dict[str, float],
     hygiene: ThreadPoolExecutor,
-) -> Iterator[list[tuple[Frame, Future[np.ndarray]]]]:
-    """Batches of frames with their mask hygiene submitted to ``hygiene``, one batch
+    register: Callable[[Frame], np.ndarray] | None = None,
+) -> Iterator[list[tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]]]:
+    """Batches of frames with their mask hygiene (and, with ``register``, their pose
+    refinement) submitted to ``hygiene``, one batch
     ahead: a batch is yielded only once the next one's hygiene is queued, so the second
     thread cleans batch k + 1 while the caller projects and aligns batch k (within one
     batch its first frame would otherwise always wait for its own cleaning)."""
     batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
-    ahead: list[tuple[Frame, Future[np.ndarray]]] | None = None
+    ahead: list[tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]] | None = None
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
         t0 = time.perf_counter()
         label_images = _predict(provider, batch)
@@ -246,7 +250,11 @@ def _cleaned_batches(
         _check_shapes(provider, batch, label_images)
         t0 = time.perf_counter()
         jobs = [
-            (f, hygiene.submit(clean_labels, lab, f.depth, f.intrinsics, cfg.hygiene))
+            (
+                f,
+                hygiene.submit(clean_labels, lab, f.depth, f.intrinsics, cfg.hygiene),
+                None if register is None else hygiene.submit(register, f),
+            )
             for f, lab in zip(batch, label_images, strict=True)
         ]
         seconds["project"] += time.perf_counter() - t0
@@ -255,6 +263,30 @@ def _cleaned_batches(
         ahead = jobs
     if ahead is not None:
         yield ahead
+
+
+def _registration(
+    points: np.ndarray, config: RegistrationConfig, seconds: dict[str, float]
+) -> Callable[[Frame], np.ndarray] | None:
+    """The per-frame pose refinement (None when off): a KD-tree over the cloud, built
+    here, and a function of a frame that adds its time to ``seconds["register"]``."""
+    if not config.enabled:
+        return None
+    from scipy.spatial import cKDTree
+
+    t0 = time.perf_counter()
+    cloud = np.asarray(points, np.float64)
+    tree = cKDTree(cloud)
+    seconds["register"] += time.perf_counter() - t0
+
+    def register(frame: Frame) -> np.ndarray:
+        t1 = time.perf_counter()
+        pose = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, config)
+        # On the hygiene thread, beside the main one: this is its own cost, not a wait.
+        seconds["register"] += time.perf_counter() - t1
+        return pose
+
+    return register
 
 
 def _frame_loop(
@@ -276,12 +308,14 @@ def _frame_loop(
     pos = 0
     # Mask hygiene runs on a second thread while this one projects and aligns (on two
     # cores it hides most of its cost).
+    register = _registration(points, cfg.registration, seconds)
     with ThreadPoolExecutor(max_workers=1) as hygiene:
-        for batch in _cleaned_batches(scene, provider, cfg, seconds, hygiene):
-            for frame, job in batch:
+        for batch in _cleaned_batches(scene, provider, cfg, seconds, hygiene, register):
+            for frame, job, pose_job in batch:
                 t0 = time.perf_counter()
                 labels = job.result()
-                proj = project(points, frame.pose, frame.intrinsics, frame.depth, cfg.projection)
+                pose = frame.pose if pose_job is None else pose_job.result()
+                proj = project(points, pose, frame.intrinsics, frame.depth, cfg.projection)
                 mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
                 t1 = time.perf_counter()
                 aligned, next_id = align(
@@ -291,7 +325,7 @@ def _frame_loop(
                 t2 = time.perf_counter()
                 seconds["project"] += t1 - t0
                 seconds["align"] += t2 - t1
-                camera = np.asarray(frame.pose[:3, 3], dtype=np.float64)
+                camera = np.asarray(pose[:3, 3], dtype=np.float64)
                 observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera))
                 pos += 1
                 bar.update(1)
@@ -397,6 +431,8 @@ def segment(
     order = np.lexsort((unions[:, 1], unions[:, 0], -union_scores))
     unions, union_scores, union_weights = unions[order], union_scores[order], union_weights[order]
     seconds["unions"] = time.perf_counter() - t0
+    if not cfg.registration.enabled:
+        del seconds["register"]  # an opt-in stage: not reported when it did not run
 
     counts = {
         "frames": len(scene.frame_ids),

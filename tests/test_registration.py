@@ -1,0 +1,90 @@
+"""Per-frame pose refinement (``re0.lift.registration``) on a synthetic room."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from re0.lift.registration import RegistrationConfig, perturb_poses, refine_pose, rigid_motion
+from re0.masks.providers import OracleProvider
+from re0.pipeline import SegmentConfig, segment
+from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.synth import SynthConfig, write_scene
+from re0.scene.types import Scene
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Scene:
+    root = tmp_path_factory.mktemp("reg") / "room"
+    write_scene(root, SynthConfig(seed=3, frames=24))
+    return read_scannet(root, ReadConfig(frame_step=3, min_frames=0))
+
+
+def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(degrees, metres) between two camera-to-world poses."""
+    d = a @ np.linalg.inv(b)
+    cos = np.clip((np.trace(d[:3, :3]) - 1) / 2, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(d[:3, 3]))
+
+
+def test_rigid_motion_is_a_rotation_by_the_vector() -> None:
+    m = rigid_motion(np.array([0.0, 0.0, np.pi / 2, 1.0, 2.0, 3.0]))
+    np.testing.assert_allclose(m[:3, :3] @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(m[:3, 3], [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(rigid_motion(np.zeros(6)), np.eye(4))
+
+
+def test_refine_pose_undoes_a_perturbation(room: Scene) -> None:
+    noisy = perturb_poses(room, 1.0, 0.02, draw=0)
+    cloud = np.asarray(room.points, np.float64)
+    tree = cKDTree(cloud)
+    before, after = [], []
+    for fid in room.frame_ids:
+        true = room.load_frame(fid).pose
+        frame = noisy.load_frame(fid)
+        refined = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud,
+                              RegistrationConfig())  # fmt: skip
+        before.append(pose_error(frame.pose, true))
+        after.append(pose_error(refined, true))
+    b, a = np.median(before, axis=0), np.median(after, axis=0)
+    # The perturbation is about a degree and 3 cm; the refined poses are within the
+    # cloud's own noise (5 mm depth noise, 2 cm voxels).
+    assert b[0] > 0.4 and b[1] > 0.015
+    assert a[0] < 0.15 and a[1] < 0.008
+    assert a[0] < b[0] / 4 and a[1] < b[1] / 4
+
+
+def test_refine_pose_gives_up_without_evidence(room: Scene) -> None:
+    frame = perturb_poses(room, 1.0, 0.02).load_frame(room.frame_ids[0])
+    cloud = np.asarray(room.points, np.float64)
+    tree = cKDTree(cloud)
+    empty = np.zeros_like(frame.depth)
+    cfg = RegistrationConfig()
+    assert refine_pose(frame.pose, empty, frame.intrinsics, tree, cloud, cfg) is frame.pose
+    # A correction beyond the allowed one is a failed alignment: the pose stays.
+    tight = dataclasses.replace(cfg, max_rotation=0.01, max_translation=0.001)
+    kept = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, tight)
+    assert kept is frame.pose
+    moved = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, cfg)
+    assert pose_error(moved, frame.pose)[1] > 0.005
+
+
+def test_segment_projects_with_the_refined_poses(room: Scene, tmp_path: Path) -> None:
+    noisy = perturb_poses(room, 1.0, 0.02, draw=1)
+    true = np.array([room.load_frame(f).pose[:3, 3] for f in room.frame_ids])
+    cams = {}
+    for on in (False, True):
+        cfg = SegmentConfig(method="re0")
+        cfg.read = ReadConfig(frame_step=3, min_frames=0)
+        cfg.apply_method()
+        cfg.registration.enabled = on
+        res = segment(noisy, OracleProvider(noisy), cfg, progress=False)
+        cams[on] = np.array([o.camera for o in res.observations])
+        assert res.seconds["register"] > 0 if on else "register" not in res.seconds
+    off = np.linalg.norm(cams[False] - true, axis=1)
+    refined = np.linalg.norm(cams[True] - true, axis=1)
+    assert np.median(refined) < np.median(off) / 3
