@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from re0.lift.registration import RegistrationConfig, perturb_poses, refine_pose, rigid_motion
+from re0.cli import main
+from re0.lift.registration import (
+    RegistrationConfig,
+    check_poses,
+    perturb_poses,
+    refine_pose,
+    rigid_motion,
+)
 from re0.masks.providers import OracleProvider
 from re0.pipeline import SegmentConfig, segment
 from re0.scene.scannet import ReadConfig, read_scannet
@@ -18,10 +27,15 @@ from re0.scene.types import Scene
 
 
 @pytest.fixture(scope="module")
-def room(tmp_path_factory: pytest.TempPathFactory) -> Scene:
+def room_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("reg") / "room"
     write_scene(root, SynthConfig(seed=3, frames=24))
-    return read_scannet(root, ReadConfig(frame_step=3, min_frames=0))
+    return root
+
+
+@pytest.fixture(scope="module")
+def room(room_dir: Path) -> Scene:
+    return read_scannet(room_dir, ReadConfig(frame_step=3, min_frames=0))
 
 
 def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
@@ -88,3 +102,38 @@ def test_segment_projects_with_the_refined_poses(room: Scene, tmp_path: Path) ->
     off = np.linalg.norm(cams[False] - true, axis=1)
     refined = np.linalg.norm(cams[True] - true, axis=1)
     assert np.median(refined) < np.median(off) / 3
+
+
+def test_check_poses_measures_the_offset(room: Scene) -> None:
+    cfg = RegistrationConfig()
+    exact = check_poses(room, cfg)
+    off = check_poses(perturb_poses(room, 1.0, 0.02), cfg)
+    assert exact is not None and off is not None
+    assert exact[2] == off[2] == 4
+    assert exact[0] < 0.1 and exact[1] < 0.005
+    assert off[0] > cfg.warn_rotation or off[1] > cfg.warn_translation
+    assert check_poses(room, dataclasses.replace(cfg, check_frames=0)) is None
+
+
+def test_segment_warns_about_poses_off_the_cloud(
+    room_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    noisy = tmp_path / "noisy"
+    shutil.copytree(room_dir, noisy)
+    # The same perturbation as perturb_poses, written into the scan's pose files.
+    moved = perturb_poses(read_scannet(noisy, ReadConfig(frame_step=1, min_frames=0)), 1.0, 0.02)
+    for fid in moved.frame_ids:
+        np.savetxt(noisy / "pose" / f"{fid}.txt", moved.load_frame(fid).pose)
+    base = ["--quiet", "--embedder", "none", "--masks", "oracle", "--frame-step", "3"]
+    for scan, warned in ((room_dir, False), (noisy, True)):
+        out = tmp_path / f"out_{scan.name}"
+        capsys.readouterr()
+        assert main(["segment", str(scan), "--out", str(out), *base]) == 0
+        err = capsys.readouterr().err
+        assert ("--refine-poses" in err) is warned
+        offset = json.loads((out / "summary.json").read_text())["pose_offset"]
+        assert offset["frames"] == 4 and (offset["metres"] > 0.015) is warned
+    out = tmp_path / "out_refined"
+    assert main(["segment", str(noisy), "--out", str(out), *base, "--refine-poses"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert "pose_offset" not in summary and summary["seconds"]["register"] > 0

@@ -25,7 +25,7 @@ from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
 from re0.lift.planes import PlaneConfig
 from re0.lift.projection import ProjectionConfig
-from re0.lift.registration import RegistrationConfig
+from re0.lift.registration import RegistrationConfig, check_poses
 from re0.lift.superpoints import SuperpointConfig
 from re0.lift.unions import UnionConfig
 from re0.masks.hygiene import HygieneConfig
@@ -387,6 +387,23 @@ def run_segment(
         "fingerprint": fingerprint,
         **sem_info,
     }
+    reg = cfg.registration
+    if not reg.enabled and cfg.method == "re0":
+        # After the 3D stages, not in them: a diagnostic of the input, timed on its own.
+        t0 = time.perf_counter()
+        found = check_poses(scene, reg)
+        seconds["pose_check"] = time.perf_counter() - t0
+        if found is not None:
+            deg, metres, n = found
+            summary["pose_offset"] = {"degrees": deg, "metres": metres, "frames": n}
+            if deg > reg.warn_rotation or metres > reg.warn_translation:
+                warnings.warn(
+                    f"{scene.name}: the depth frames sit {deg:.2f} degrees / "
+                    f"{metres * 100:.1f} cm off the point cloud (median over {n} frames "
+                    "aligned by ICP); --refine-poses aligns every frame before lifting "
+                    '(docs/quality.md, "Registration error")',
+                    stacklevel=1,
+                )
     names = write_segmentation(
         out,
         scene.name,

@@ -66,6 +66,20 @@ class RegistrationConfig:
     max_translation: float = 0.2
     """Metres; see ``max_rotation``."""
 
+    check_frames: int = 4
+    """With the refinement off, ``re0 segment`` aligns this many frames (spread over the
+    scan) after the 3D stages, without using the result (:func:`check_poses`, 0.1-0.2
+    s): ``summary.json`` gets the median correction, and a warning names
+    ``--refine-poses`` when it exceeds ``warn_rotation`` or ``warn_translation`` (on
+    scene0378_00's real poses it reads 0.20 degrees / 0.8 cm). 0 = no check."""
+
+    warn_rotation: float = 0.5
+    """Degrees: a median correction above this says the poses are off (at 0.5 degrees
+    AP drops by 0.01-0.03, at 1 degree by 0.03-0.10; docs/quality.md)."""
+
+    warn_translation: float = 0.015
+    """Metres; see ``warn_rotation``."""
+
 
 def rigid_motion(xi: np.ndarray) -> np.ndarray:
     """4 x 4 rigid motion of a 6-vector (rotation vector in radians, translation), by
@@ -145,11 +159,17 @@ def refine_pose(
         if float(np.abs(xi).max()) < 1e-4:
             # Converged: a hundredth of a degree, a tenth of a millimetre.
             break
-    delta = cur @ np.linalg.inv(pose)
-    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1.0, 1.0)))
-    if angle > config.max_rotation or np.linalg.norm(delta[:3, 3]) > config.max_translation:
+    angle, shift = pose_change(cur, pose)
+    if angle > config.max_rotation or shift > config.max_translation:
         return pose
     return cur
+
+
+def pose_change(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(degrees, metres) of the rigid motion between two camera-to-world poses."""
+    d = a @ np.linalg.inv(b)
+    cos = np.clip((np.trace(d[:3, :3]) - 1) / 2, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(d[:3, 3]))
 
 
 def perturb_poses(scene: Scene, degrees: float, metres: float, draw: int = 0) -> Scene:
@@ -169,3 +189,27 @@ def perturb_poses(scene: Scene, degrees: float, metres: float, draw: int = 0) ->
         return dataclasses.replace(frame, pose=frame.pose @ rigid_motion(xi))
 
     return dataclasses.replace(scene, load_frame=load_perturbed)
+
+
+def check_poses(scene: Scene, config: RegistrationConfig) -> tuple[float, float, int] | None:
+    """How far off the point cloud the scan's poses look: median (degrees, metres) of the
+    corrections :func:`refine_pose` finds on ``config.check_frames`` frames spread over
+    the scan, and the number of frames; None without frames, points or checks. The whole
+    cloud is searched: on a fused cloud, whose surfaces are centimetres thick, a quarter
+    of it doubled the spread of the corrections (scene0378_00: 0.30 degrees / 1.1 cm
+    against 0.20 / 0.8)."""
+    from scipy.spatial import cKDTree
+
+    ids = scene.frame_ids
+    if config.check_frames <= 0 or not ids or scene.n_points == 0:
+        return None
+    cloud = np.asarray(scene.points, np.float64)
+    tree = cKDTree(cloud)
+    picks = sorted({ids[int(round(i))] for i in np.linspace(0, len(ids) - 1, config.check_frames)})
+    moves = []
+    for fid in picks:
+        frame = scene.load_frame(fid)
+        pose = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, config)
+        moves.append(pose_change(pose, frame.pose))
+    deg, metres = np.median(np.asarray(moves), axis=0)
+    return float(deg), float(metres), len(moves)
