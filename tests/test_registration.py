@@ -137,3 +137,19 @@ def test_segment_warns_about_poses_off_the_cloud(
     assert main(["segment", str(noisy), "--out", str(out), *base, "--refine-poses"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert "pose_offset" not in summary and summary["seconds"]["register"] > 0
+
+
+def test_refine_pose_on_one_wall_fixes_only_what_it_sees() -> None:
+    """A frame that sees a single plane pins the distance to it, not the slide along it."""
+    from re0.scene.types import Intrinsics
+
+    k = Intrinsics(fx=250.0, fy=250.0, cx=159.5, cy=119.5, width=320, height=240)
+    g = np.linspace(-3.0, 3.0, 301)
+    gx, gy = np.meshgrid(g, g)
+    wall = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 2.0)], axis=1)  # z = 2 m
+    depth = np.full((240, 320), 2.0, np.float32)  # the camera at the origin, facing it
+    start = rigid_motion(np.array([0.0, 0.0, 0.0, 0.02, 0.01, 0.03]))  # 2 / 1 cm along, 3 off
+    refined = refine_pose(start, depth, k, cKDTree(wall), wall, RegistrationConfig())
+    assert abs(refined[2, 3]) < 0.002  # the distance to the wall is put right
+    np.testing.assert_allclose(refined[:2, 3], [0.02, 0.01], atol=0.002)  # the slide stays
+    assert pose_error(refined, np.eye(4))[0] < 0.05

@@ -154,7 +154,10 @@ def refine_pose(
         weight = 1.0 / np.maximum(1.0, np.abs(res) / config.huber)
         hess = (jac * weight[:, None]).T @ jac
         grad = (jac * weight[:, None]).T @ res
-        xi = -np.linalg.solve(hess + 1e-9 * np.eye(6), grad)
+        # A little damping: a frame that sees one wall constrains only three of the six
+        # directions, and the others must stay put rather than drift on round-off.
+        damp = 1e-6 * float(np.trace(hess)) / 6.0 + 1e-12
+        xi = -np.linalg.solve(hess + damp * np.eye(6), grad)
         cur = rigid_motion(xi) @ cur
         if float(np.abs(xi).max()) < 1e-4:
             # Converged: a hundredth of a degree, a tenth of a millimetre.
