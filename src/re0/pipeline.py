@@ -237,10 +237,10 @@ def _cleaned_batches(
     register: Callable[[Frame], np.ndarray] | None = None,
 ) -> Iterator[list[tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]]]:
     """Batches of frames with their mask hygiene (and, with ``register``, their pose
-    refinement) submitted to ``hygiene``, one batch
-    ahead: a batch is yielded only once the next one's hygiene is queued, so the second
-    thread cleans batch k + 1 while the caller projects and aligns batch k (within one
-    batch its first frame would otherwise always wait for its own cleaning)."""
+    refinement) submitted to ``hygiene``, one batch ahead: a batch is yielded only once
+    the next one's hygiene is queued, so the second thread cleans batch k + 1 while the
+    caller projects and aligns batch k (within one batch its first frame would otherwise
+    always wait for its own cleaning)."""
     batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
     ahead: list[tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]] | None = None
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
