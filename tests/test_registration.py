@@ -115,7 +115,7 @@ def test_check_poses_measures_the_offset(room: Scene) -> None:
     assert check_poses(room, dataclasses.replace(cfg, check_frames=0)) is None
 
 
-def test_segment_warns_about_poses_off_the_cloud(
+def test_segment_refines_poses_found_off_the_cloud(
     room_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     noisy = tmp_path / "noisy"
@@ -125,17 +125,26 @@ def test_segment_warns_about_poses_off_the_cloud(
     for fid in moved.frame_ids:
         np.savetxt(noisy / "pose" / f"{fid}.txt", moved.load_frame(fid).pose)
     base = ["--quiet", "--embedder", "none", "--masks", "oracle", "--frame-step", "3"]
-    for scan, warned in ((room_dir, False), (noisy, True)):
-        out = tmp_path / f"out_{scan.name}"
+
+    def run(scan: Path, *extra: str) -> tuple[dict, str]:
+        out = tmp_path / f"out_{scan.name}_{len(extra)}{''.join(extra)}"
         capsys.readouterr()
-        assert main(["segment", str(scan), "--out", str(out), *base]) == 0
-        err = capsys.readouterr().err
-        assert ("--refine-poses" in err) is warned
-        offset = json.loads((out / "summary.json").read_text())["pose_offset"]
-        assert offset["frames"] == 4 and (offset["metres"] > 0.015) is warned
-    out = tmp_path / "out_refined"
-    assert main(["segment", str(noisy), "--out", str(out), *base, "--refine-poses"]) == 0
-    summary = json.loads((out / "summary.json").read_text())
+        assert main(["segment", str(scan), "--out", str(out), *base, *extra]) == 0
+        return json.loads((out / "summary.json").read_text()), capsys.readouterr().err
+
+    # Exact poses: checked, left alone.
+    summary, err = run(room_dir)
+    assert "refining" not in err and not summary["pose_offset"]["refined"]
+    assert "register" not in summary["seconds"] and summary["pose_offset"]["frames"] == 4
+    # Poses 1 degree / 2 cm off: found and refined, with a warning.
+    summary, err = run(noisy)
+    assert "refining every frame" in err and summary["pose_offset"]["refined"]
+    assert summary["pose_offset"]["metres"] > 0.015
+    assert summary["seconds"]["register"] > 0 and summary["config"]["registration"]["enabled"]
+    # Kept as given on request; forced without a check.
+    summary, err = run(noisy, "--no-refine-poses")
+    assert "pose_offset" not in summary and "register" not in summary["seconds"]
+    summary, err = run(room_dir, "--refine-poses")
     assert "pose_offset" not in summary and summary["seconds"]["register"] > 0
 
 

@@ -133,10 +133,26 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         default=ProjectionConfig.depth_rel_tol,
         help=doc(ProjectionConfig, "depth_rel_tol"),
     )
-    g.add_argument(
+    poses = g.add_mutually_exclusive_group()
+    poses.add_argument(
         "--refine-poses",
-        action="store_true",
-        help=doc(RegistrationConfig, "enabled") + " Either method (docs/quality.md).",
+        dest="refine_poses",
+        action="store_const",
+        const="on",
+        default="auto",
+        help="align every frame's depth to the point cloud (point-to-plane ICP) before "
+        "lifting its masks, either method, 10-15 ms a frame. Without this flag re0 checks "
+        f"{RegistrationConfig.check_frames} frames first and refines only when the poses "
+        f"sit more than {RegistrationConfig.warn_rotation} degrees or "
+        f"{RegistrationConfig.warn_translation * 100:g} cm off (docs/quality.md, "
+        "'Registration error')",
+    )
+    poses.add_argument(
+        "--no-refine-poses",
+        dest="refine_poses",
+        action="store_const",
+        const="off",
+        help="keep the poses as given, even when the pose check finds them off",
     )
     g.add_argument(
         "--k-align", type=float, default=AlignConfig.k_align, help=doc(AlignConfig, "k_align")
@@ -249,7 +265,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     )
     cfg.source = source_config(args)
     cfg.projection = ProjectionConfig(depth_tol=args.depth_tol, depth_rel_tol=args.depth_rel_tol)
-    cfg.registration = RegistrationConfig(enabled=getattr(args, "refine_poses", False))
+    cfg.registration = RegistrationConfig(enabled=getattr(args, "refine_poses", "auto") == "on")
     cfg.align = AlignConfig(k_align=args.k_align, exclusive=not args.shared_labels)
     cfg.merge = MergeConfig(k_proj=args.k_proj, k_mask=args.k_mask, enabled=not args.no_merge)
     cfg.filter = FilterConfig(min_points=args.min_points)
@@ -341,6 +357,32 @@ def semantics_outputs(
     return sem.labels.labels, sem.confidence, arrays, info, sem.seconds
 
 
+def pose_check(scene: Any, cfg: Any, mode: str) -> tuple[dict[str, Any] | None, dict[str, float]]:
+    """Before the 3D stages (``mode`` "auto", method re0): align a few frames to the
+    cloud (:func:`re0.lift.registration.check_poses`) and switch the per-frame refinement
+    on in ``cfg`` when the poses look off. Returns the ``pose_offset`` entry of the
+    summary (None when not checked) and its seconds."""
+    reg = cfg.registration
+    if mode != "auto" or cfg.method != "re0":
+        return None, {}
+    t0 = time.perf_counter()
+    found = check_poses(scene, reg)
+    seconds = {"pose_check": time.perf_counter() - t0}
+    if found is None:
+        return None, seconds
+    deg, metres, n = found
+    off = deg > reg.warn_rotation or metres > reg.warn_translation
+    if off:
+        reg.enabled = True
+        warnings.warn(
+            f"{scene.name}: the depth frames sit {deg:.2f} degrees / {metres * 100:.1f} cm "
+            f"off the point cloud (median over {n} frames aligned by ICP): refining every "
+            "frame's pose before lifting (--no-refine-poses keeps them)",
+            stacklevel=1,
+        )
+    return {"degrees": deg, "metres": metres, "frames": n, "refined": off}, seconds
+
+
 def run_segment(
     scene_dir: Path, out: Path, args: argparse.Namespace, fingerprint: str | None = None
 ) -> dict[str, Any]:
@@ -365,11 +407,12 @@ def run_segment(
     if args.masks is None and not args.quiet:
         print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
     provider = cached(make_provider(spec, scene, noise_seed=args.noise_seed), spec, args.no_cache)
+    pose_offset, check_s = pose_check(scene, cfg, getattr(args, "refine_poses", "auto"))
     result = segment(scene, provider, cfg, progress=False if args.quiet else None)
     labels, confidence, arrays, sem_info, sem_s = semantics_outputs(
         scene, result, cfg, embedder, vocab
     )
-    seconds = {"open": open_s, **result.seconds, **sem_s}
+    seconds = {"open": open_s, **check_s, **result.seconds, **sem_s}
     if embedder is not None:
         seconds["embedder_load"] = load_s
     t0 = time.perf_counter()
@@ -387,23 +430,8 @@ def run_segment(
         "fingerprint": fingerprint,
         **sem_info,
     }
-    reg = cfg.registration
-    if not reg.enabled and cfg.method == "re0":
-        # After the 3D stages, not in them: a diagnostic of the input, timed on its own.
-        t0 = time.perf_counter()
-        found = check_poses(scene, reg)
-        seconds["pose_check"] = time.perf_counter() - t0
-        if found is not None:
-            deg, metres, n = found
-            summary["pose_offset"] = {"degrees": deg, "metres": metres, "frames": n}
-            if deg > reg.warn_rotation or metres > reg.warn_translation:
-                warnings.warn(
-                    f"{scene.name}: the depth frames sit {deg:.2f} degrees / "
-                    f"{metres * 100:.1f} cm off the point cloud (median over {n} frames "
-                    "aligned by ICP); --refine-poses aligns every frame before lifting "
-                    '(docs/quality.md, "Registration error")',
-                    stacklevel=1,
-                )
+    if pose_offset is not None:
+        summary["pose_offset"] = pose_offset
     names = write_segmentation(
         out,
         scene.name,

@@ -30,10 +30,12 @@ class RegistrationConfig:
     """Per-frame pose refinement by ICP against the cloud (re0, opt-in; not in the paper)."""
 
     enabled: bool = False
-    """Refine each frame's pose before projecting the cloud into it (``--refine-poses``).
-    Off by default for its cost, 10-15 ms a frame (3D time past twice the paper
-    pipeline's); on exact poses it changes AP by -0.003 to +0.015, and it pays on scans
-    whose poses are off by a degree or a few cm."""
+    """Refine each frame's pose before projecting the cloud into it. ``re0 segment``
+    switches it on by itself when the pose check finds the poses off (``check_frames``;
+    ``--refine-poses`` forces it, ``--no-refine-poses`` keeps the poses). Not always on
+    for its cost, 10-15 ms a frame (3D time past twice the paper pipeline's); on exact
+    poses it changes AP by -0.003 to +0.015, and it pays on scans whose poses are off by
+    a degree or a few cm."""
 
     stride: int = 8
     """Depth pixels sampled every ``stride`` rows and columns (8: 1,200 of 240 x 320; 4
@@ -67,15 +69,17 @@ class RegistrationConfig:
     """Metres; see ``max_rotation``."""
 
     check_frames: int = 4
-    """With the refinement off, ``re0 segment`` aligns this many frames (spread over the
-    scan) after the 3D stages, without using the result (:func:`check_poses`, 0.1-0.2
-    s): ``summary.json`` gets the median correction, and a warning names
-    ``--refine-poses`` when it exceeds ``warn_rotation`` or ``warn_translation`` (on
-    scene0378_00's real poses it reads 0.20 degrees / 0.8 cm). 0 = no check."""
+    """Before the 3D stages, ``re0 segment`` aligns this many frames (spread over the
+    scan) without using the result (:func:`check_poses`, 0.1-0.2 s): ``summary.json``
+    gets the median correction (``pose_offset``), and above ``warn_rotation`` or
+    ``warn_translation`` the refinement is switched on for every frame, with a warning
+    (scene0378_00's real poses read 0.20 degrees / 0.8 cm: left as they are). 0 = no
+    check."""
 
     warn_rotation: float = 0.5
-    """Degrees: a median correction above this says the poses are off (at 0.5 degrees
-    AP drops by 0.01-0.03, at 1 degree by 0.03-0.10; docs/quality.md)."""
+    """Degrees: a median correction above this says the poses are off, and switches the
+    refinement on (at 0.5 degrees AP drops by 0.01-0.03, at 1 degree by 0.03-0.10;
+    docs/quality.md)."""
 
     warn_translation: float = 0.015
     """Metres; see ``warn_rotation``."""
