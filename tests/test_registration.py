@@ -16,6 +16,7 @@ from re0.lift.registration import (
     RegistrationConfig,
     check_poses,
     perturb_poses,
+    pose_change,
     refine_pose,
     rigid_motion,
 )
@@ -38,13 +39,6 @@ def room(room_dir: Path) -> Scene:
     return read_scannet(room_dir, ReadConfig(frame_step=3, min_frames=0))
 
 
-def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """(degrees, metres) between two camera-to-world poses."""
-    d = a @ np.linalg.inv(b)
-    cos = np.clip((np.trace(d[:3, :3]) - 1) / 2, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(d[:3, 3]))
-
-
 def test_rigid_motion_is_a_rotation_by_the_vector() -> None:
     m = rigid_motion(np.array([0.0, 0.0, np.pi / 2, 1.0, 2.0, 3.0]))
     np.testing.assert_allclose(m[:3, :3] @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
@@ -62,8 +56,8 @@ def test_refine_pose_undoes_a_perturbation(room: Scene) -> None:
         frame = noisy.load_frame(fid)
         refined = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud,
                               RegistrationConfig())  # fmt: skip
-        before.append(pose_error(frame.pose, true))
-        after.append(pose_error(refined, true))
+        before.append(pose_change(frame.pose, true))
+        after.append(pose_change(refined, true))
     b, a = np.median(before, axis=0), np.median(after, axis=0)
     # The perturbation is about a degree and 3 cm; the refined poses are within the
     # cloud's own noise (5 mm depth noise, 2 cm voxels).
@@ -84,7 +78,7 @@ def test_refine_pose_gives_up_without_evidence(room: Scene) -> None:
     kept = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, tight)
     assert kept is frame.pose
     moved = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, cfg)
-    assert pose_error(moved, frame.pose)[1] > 0.005
+    assert pose_change(moved, frame.pose)[1] > 0.005
 
 
 def test_segment_projects_with_the_refined_poses(room: Scene, tmp_path: Path) -> None:
@@ -161,4 +155,4 @@ def test_refine_pose_on_one_wall_fixes_only_what_it_sees() -> None:
     refined = refine_pose(start, depth, k, cKDTree(wall), wall, RegistrationConfig())
     assert abs(refined[2, 3]) < 0.002  # the distance to the wall is put right
     np.testing.assert_allclose(refined[:2, 3], [0.02, 0.01], atol=0.002)  # the slide stays
-    assert pose_error(refined, np.eye(4))[0] < 0.05
+    assert pose_change(refined, np.eye(4))[0] < 0.05

@@ -266,14 +266,14 @@ def _mask_groups(tab: InstanceFrameTable, rows: np.ndarray) -> tuple[np.ndarray,
 
 
 def _frames_apart(
-    tab: InstanceFrameTable, cfg: MergeConfig, a: np.ndarray, b: np.ndarray
+    tab: InstanceFrameTable, seen: np.ndarray, a: np.ndarray, b: np.ndarray
 ) -> np.ndarray:
-    """For pairs (a, b): frames where both are seen (visible share > ``k_seen``) and their
-    best masks differ: the views that show them apart. Small fragments are rarely
-    *valid* together, so counting only valid frames would leave one noisy frame as the
-    whole evidence."""
+    """For pairs (a, b): frames where both are seen (``seen``: the rows of :func:`_seen`)
+    and their best masks differ: the views that show them apart. Small fragments are
+    rarely *valid* together, so counting only valid frames would leave one noisy frame as
+    the whole evidence."""
     n_r = len(tab.n_points)
-    seen = _seen(tab, cfg) & (tab.best_mask > 0)
+    seen = seen & (tab.best_mask > 0)
     f = tab.frame[seen]
     group, r = _mask_groups(tab, seen)
     both = _pair_counts(f, r, int(f.max(initial=0)) + 1, n_r, a, b)
@@ -291,11 +291,12 @@ def pair_views(
     b = np.asarray(b, np.int64)
     if a.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    clean = _seen(tab, cfg) & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
+    seen = _seen(tab, cfg)
+    clean = seen & (tab.beta > cfg.k_mask) & (tab.best_mask > 0)
     group, r = _mask_groups(tab, clean)
     n_groups = int(group.max(initial=-1)) + 1
     together = _pair_counts(group, r, n_groups, len(tab.n_points), a, b)
-    return together, _frames_apart(tab, cfg, a, b)
+    return together, _frames_apart(tab, seen, a, b)
 
 
 def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -318,7 +319,7 @@ def _merge_edges(tab: InstanceFrameTable, cfg: MergeConfig) -> tuple[np.ndarray,
         return a.astype(np.int64), b.astype(np.int64)
     keep = s >= cfg.min_support
     if cfg.min_support_ratio > 0:
-        apart = _frames_apart(tab, cfg, a, b)
+        apart = _frames_apart(tab, valid, a, b)  # valid is _seen here
         keep &= s > cfg.min_support_ratio * (s + apart)
         if cfg.mutual_best:
             a, b, s, apart = a[keep], b[keep], s[keep], apart[keep]

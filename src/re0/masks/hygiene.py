@@ -198,7 +198,7 @@ def depth_normals(
 
     Returns ``(points (H, W, 3), normals (H, W, 3), valid (H, W) bool)``; normals come
     from central differences ``step`` pixels apart (one orientation for every surface
-    the camera sees), invalid where a depth they use is missing.
+    the camera sees), invalid where the pixel's own depth or one they use is missing.
     """
     z = np.asarray(depth, np.float32)
     h, w = z.shape
@@ -220,7 +220,8 @@ def depth_normals(
     valid = np.zeros((h, w), bool)
     ok = z > 0
     valid[step:-step, step:-step] = (
-        ok[step:-step, 2 * step :]
+        ok[step:-step, step:-step]  # the point itself: a hole would sit at the camera
+        & ok[step:-step, 2 * step :]
         & ok[step:-step, : -2 * step]
         & ok[2 * step :, step:-step]
         & ok[: -2 * step, step:-step]
