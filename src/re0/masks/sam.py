@@ -114,6 +114,13 @@ class SamConfig:
         get confident tokens (predicted IoU 0.85-0.95) of stability 0.5-0.8; 0.6 here
         recovers them (2D recall +0.02-0.07) but the rough masks cost 3D AP (-0.016 on
         average over nine scenes, docs/masks.md), so the default is the grid's 0.9.
+    gap_core_offset : float
+        A gap prompt's token accepted below the grid's stability threshold (only with a
+        lower ``gap_stability_thresh``) is cut at logits > this instead of
+        ``mask_threshold``: its confident core, without the soft border that reaches
+        over the furniture beside a floor. 0 = off, the default: at 1.0 with
+        ``gap_stability_thresh`` 0.6 it keeps that threshold's 2D recall, but 3D AP is a
+        wash (-0.005 over 16 synthetic rooms, scene0470_00 AP50 -0.024; docs/masks.md).
     pred_iou_thresh : float
         Minimum predicted IoU of a mask token (SAM AMG: 0.88).
     stability_score_thresh : float
@@ -181,6 +188,7 @@ class SamConfig:
     gap_prompts: int = 8
     gap_min_frac: float = 0.01
     gap_stability_thresh: float = 0.9
+    gap_core_offset: float = 0.0
     consensus_votes: int = 0
     consensus_iou: float = 0.8
     consensus_min_iou: float = 0.6
@@ -218,6 +226,7 @@ OPTIONAL_RULES: dict[str, tuple[str, ...]] = {
     "skip_color_dist": ("skip_color_granularity",),
     "gap_prompts": ("gap_min_frac", "gap_stability_thresh"),
     "consensus_votes": ("consensus_iou", "consensus_min_iou"),
+    "gap_core_offset": (),
 }
 
 
@@ -811,7 +820,11 @@ class SamProvider:
                 cand_scores.extend(cscore.tolist())
             new: list[tuple[np.ndarray, int]] = []
             if len(sel):
-                up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
+                cut = np.full((len(sel), 1, 1), cfg.mask_threshold, np.float32)
+                if stability is not None and cfg.gap_core_offset > 0:
+                    soft = stats[0][sel, tok - 1] < cfg.stability_score_thresh
+                    cut[soft] = cfg.gap_core_offset
+                up = upsample_logits(logits[sel, tok], shape, lay) > cut
                 score = iou[sel, tok] * stats[0][sel, tok - 1]
                 for j in range(len(sel)):
                     if area := keep(up[j], float(score[j])):
