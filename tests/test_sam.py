@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from re0.masks import sam
+from re0.masks import sam, sam_decoder, sam_rules, sam_tiles
 from re0.scene.types import Frame, Intrinsics, SceneError
 
 SCENE = Path(__file__).resolve().parents[2] / "shared" / "data" / "scene0378_00"
@@ -17,22 +17,22 @@ SCENE = Path(__file__).resolve().parents[2] / "shared" / "data" / "scene0378_00"
 
 
 def test_layout_default_tiles_and_sam_resize() -> None:
-    origins = sam.tile_origins((384, 512))
+    origins = sam_tiles.tile_origins((384, 512))
     assert origins == [(0, 0), (0, 512), (384, 0), (384, 512)]
-    lay = sam.layout_for((240, 320), origins[3], (384, 512))
+    lay = sam_tiles.layout_for((240, 320), origins[3], (384, 512))
     assert (lay.rh, lay.rw) == (384, 512) and lay.scale_x == pytest.approx(1.6)
     # No tiles: SAM's ResizeLongestSide to 1024, short side rounded.
-    full = sam.layout_for((240, 320), (0, 0), None)
+    full = sam_tiles.layout_for((240, 320), (0, 0), None)
     assert (full.rh, full.rw, full.th, full.tw) == (768, 1024, 1024, 1024)
-    odd = sam.layout_for((100, 300), (0, 0), None)
+    odd = sam_tiles.layout_for((100, 300), (0, 0), None)
     assert (odd.rh, odd.rw) == (341, 1024)
 
 
 def test_preprocess_tile_normalises_and_pads() -> None:
     color = np.zeros((3, 4, 3), np.uint8)
     color[..., 0] = 255
-    lay = sam.layout_for((3, 4), (0, 0), (16, 16))  # scaled x4 to 12 x 16, pad rows 12..15
-    x = sam.preprocess_tile(color, lay)
+    lay = sam_tiles.layout_for((3, 4), (0, 0), (16, 16))  # scaled x4 to 12 x 16, pad rows 12..15
+    x = sam_tiles.preprocess_tile(color, lay)
     assert x.shape == (3, 16, 16) and x.dtype == np.float32
     np.testing.assert_allclose(x[0, :12], (255 - 123.675) / 58.395, rtol=1e-5)
     np.testing.assert_allclose(x[1, :12], (0 - 116.28) / 57.12, rtol=1e-5)
@@ -40,35 +40,35 @@ def test_preprocess_tile_normalises_and_pads() -> None:
 
 
 def test_coords_and_grid() -> None:
-    pts = sam.grid_points((240, 320), (2, 2))
+    pts = sam_tiles.grid_points((240, 320), (2, 2))
     assert pts.shape == (4, 2)
     assert {tuple(p) for p in pts.tolist()} == {(80, 60), (240, 60), (80, 180), (240, 180)}
     assert tuple(pts[0]) == (80.0, 60.0)  # level-0 point first
-    lay = sam.layout_for((240, 320), (384, 512), (384, 512))
-    np.testing.assert_allclose(sam.to_input_coords(pts[:1], lay), [[512 + 128, 384 + 96]])
-    big = sam.grid_points((240, 320), (8, 10))
+    lay = sam_tiles.layout_for((240, 320), (384, 512), (384, 512))
+    np.testing.assert_allclose(sam_tiles.to_input_coords(pts[:1], lay), [[512 + 128, 384 + 96]])
+    big = sam_tiles.grid_points((240, 320), (8, 10))
     assert len(np.unique(big, axis=0)) == 80
 
 
 def test_pe_grid_matches_sam_dense_pe() -> None:
-    full = sam.pe_grid(sam.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0))
+    full = sam_tiles.pe_grid(sam_tiles.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0))
     assert full.shape == (64, 64, 2)
     np.testing.assert_allclose(full[0, 0], [-63 / 64, -63 / 64])
     np.testing.assert_allclose(full[0, 1], [-61 / 64, -63 / 64])  # x varies along columns
-    win = sam.pe_grid(sam.TileLayout(384, 512, 384, 512, 384, 512, 1.6, 1.6))
+    win = sam_tiles.pe_grid(sam_tiles.TileLayout(384, 512, 384, 512, 384, 512, 1.6, 1.6))
     np.testing.assert_allclose(win, full[24:48, 32:64])
 
 
 def test_bilinear_matrix_and_upsample() -> None:
-    m = sam.bilinear_matrix(8, 4, 0.5)
+    m = sam_tiles.bilinear_matrix(8, 4, 0.5)
     np.testing.assert_allclose(m.sum(axis=1), 1.0)
     ramp = np.arange(4, dtype=np.float32)
     up = m @ ramp
     assert np.all(np.diff(up) >= 0) and up[0] == 0 and up[-1] == 3
-    lay = sam.layout_for((240, 320), (0, 0), (384, 512))
+    lay = sam_tiles.layout_for((240, 320), (0, 0), (384, 512))
     logits = np.zeros((1, 96, 128), np.float32)
     logits[0, :48, :64] = 5.0  # top-left quarter of the tile = top-left quarter of the frame
-    mask = sam.upsample_logits(logits, (240, 320), lay)[0] > 0
+    mask = sam_tiles.upsample_logits(logits, (240, 320), lay)[0] > 0
     assert mask.shape == (240, 320)
     assert abs(int(mask.sum()) - 120 * 160) <= 320
 
@@ -76,17 +76,17 @@ def test_bilinear_matrix_and_upsample() -> None:
 def test_stability_clean_paint() -> None:
     lg = np.full((1, 10, 10), -5.0, np.float32)
     lg[0, 2:8, 2:8] = 5.0
-    assert sam.stability_scores(lg, 0.0, 1.0)[0] == pytest.approx(1.0)
+    assert sam_rules.stability_scores(lg, 0.0, 1.0)[0] == pytest.approx(1.0)
     m = np.zeros((20, 20), bool)
     m[2:12, 2:12] = True
     m[6, 6] = False  # hole
     m[18, 18] = True  # island
-    c = sam.clean_mask(m, 4)
+    c = sam_rules.clean_mask(m, 4)
     assert c[6, 6] and not c[18, 18]
     big = np.zeros((2, 20, 20), bool)
     big[0] = True
     big[1, 5:10, 5:10] = True
-    lab = sam.paint_labels(big, 1)
+    lab = sam_rules.paint_labels(big, 1)
     assert lab.dtype == np.int32 and lab[0, 0] == 1 and lab[7, 7] == 2  # small on top
 
 
@@ -154,10 +154,12 @@ def test_window_decoder_matches_stock_decoder() -> None:
         )
     )
     edited = ort.InferenceSession(
-        sam.build_window_decoder(dec_path.read_bytes()), providers=["CPUExecutionProvider"]
+        sam_decoder.build_window_decoder(dec_path.read_bytes()), providers=["CPUExecutionProvider"]
     )
-    full = sam.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0)
-    masks, iou = edited.run(["all_masks", "all_iou"], {**common, "pe_grid": sam.pe_grid(full)})
+    full = sam_tiles.TileLayout(0, 0, 1024, 1024, 1024, 1024, 1.0, 1.0)
+    masks, iou = edited.run(
+        ["all_masks", "all_iou"], {**common, "pe_grid": sam_tiles.pe_grid(full)}
+    )
     assert masks.shape == (1, 4, 256, 256) and iou.shape == (1, 4)
     k = int(np.argmax(iou[0, 1:])) + 1  # the stock export's pick for one point
     np.testing.assert_allclose(iou[0, k], ref["iou"][0, 0], rtol=1e-5)
@@ -169,7 +171,7 @@ def test_window_decoder_matches_stock_decoder() -> None:
             **common,
             "point_coords": np.repeat(pts, 2, 0),
             "point_labels": np.repeat(lbl, 2, 0),
-            "pe_grid": sam.pe_grid(full),
+            "pe_grid": sam_tiles.pe_grid(full),
         },
     )
     np.testing.assert_allclose(i2[1], iou[0], rtol=1e-5)
@@ -211,7 +213,6 @@ def test_shared_prompt_independent_part_gives_identical_outputs() -> None:
     import onnx
     import onnxruntime as ort
 
-    from re0.masks import sam_decoder
     from re0.models import model_path
 
     raw = model_path("sam-decoder").read_bytes()
@@ -224,7 +225,7 @@ def test_shared_prompt_independent_part_gives_identical_outputs() -> None:
     sessions = [ort.InferenceSession(m, providers=cpu) for m in (plain, shared)]
     rng = np.random.default_rng(3)
     for (h, w), n in (((21, 28), 1), ((21, 28), 7), ((16, 24), 20)):
-        lay = sam.TileLayout(0, 0, 16 * h, 16 * w, 16 * h, 16 * w, 1.0, 1.0)
+        lay = sam_tiles.TileLayout(0, 0, 16 * h, 16 * w, 16 * h, 16 * w, 1.0, 1.0)
         feeds = {
             "image_embeddings": (0.3 * rng.standard_normal((1, 256, h, w))).astype(np.float32),
             "point_coords": np.concatenate(
@@ -233,7 +234,7 @@ def test_shared_prompt_independent_part_gives_identical_outputs() -> None:
             "point_labels": np.tile(np.array([[1.0, -1.0]], np.float32), (n, 1)),
             "mask_input": np.zeros((1, 1, 4 * h, 4 * w), np.float32),
             "has_mask_input": np.zeros(1, np.float32),
-            "pe_grid": sam.pe_grid(lay),
+            "pe_grid": sam_tiles.pe_grid(lay),
         }
         a, b = (s.run(["all_masks", "all_iou"], feeds) for s in sessions)
         assert a[0].shape == (n, 4, 4 * h, 4 * w)
@@ -263,7 +264,6 @@ def test_load_time_check_keeps_the_shared_graph_only_when_outputs_agree() -> Non
     import onnx
     from onnx import numpy_helper
 
-    from re0.masks import sam_decoder
     from re0.models import model_path
 
     raw = model_path("sam-decoder").read_bytes()
@@ -295,15 +295,15 @@ def test_distinct_part_tokens_split_touching_objects_of_other_colours() -> None:
     two[:, :5] = (0.8, 0.1, 0.1)
     two[:, 5:] = (0.1, 0.7, 0.2)
     one = np.full((a, b, 3), 0.5, np.float32)
-    assert sam.distinct_part_tokens(masks, ok, largest, two, 0.13).tolist() == [1, 1]
-    assert sam.distinct_part_tokens(masks, ok, largest, one, 0.13).tolist() == [2, 2]
+    assert sam_rules.distinct_part_tokens(masks, ok, largest, two, 0.13).tolist() == [1, 1]
+    assert sam_rules.distinct_part_tokens(masks, ok, largest, one, 0.13).tolist() == [2, 2]
     # A smaller token that fails the thresholds, or is nearly the same mask, is no part.
     only_whole = np.array([[False, False, True], [False, False, True]])
-    assert sam.distinct_part_tokens(masks, only_whole, largest, two, 0.13).tolist() == [2, 2]
+    assert sam_rules.distinct_part_tokens(masks, only_whole, largest, two, 0.13).tolist() == [2, 2]
     same = masks.copy()
     same[:, 1] = whole
     same[:, 1, 0, 0] = False
-    assert sam.distinct_part_tokens(same, ok, largest, two, 0.13).tolist() == [2, 2]
+    assert sam_rules.distinct_part_tokens(same, ok, largest, two, 0.13).tolist() == [2, 2]
 
 
 def test_resolve_keeps_an_object_on_a_surface_but_drops_a_part() -> None:
@@ -326,26 +326,28 @@ def test_resolve_keeps_an_object_on_a_surface_but_drops_a_part() -> None:
     scores = [0.9, 0.9, 0.9]
     off = sam.SamConfig(part_keep_color_dist=0.0)
     on = sam.SamConfig(part_keep_color_dist=0.13, part_keep_max_share=0.3)
-    lab_off = sam.resolve_masks(masks, scores, color, off, 10)
+    lab_off = sam_rules.resolve_masks(masks, scores, color, off, 10)
     assert np.unique(lab_off).tolist() == [0, 1]  # box and patch are parts of the table
-    lab_on = sam.resolve_masks(masks, scores, color, on, 10)
+    lab_on = sam_rules.resolve_masks(masks, scores, color, on, 10)
     assert np.unique(lab_on).tolist() == [0, 1, 2]
     assert (lab_on[box] == 2).all() and (lab_on[table & ~box] == 1).all()
     # A large differently coloured region of the table stays a part.
     color_big = color.copy()
     color_big[big] = (200, 30, 30)
-    lab_big = sam.resolve_masks([table, big], [0.9, 0.9], color_big, on, 10)
+    lab_big = sam_rules.resolve_masks([table, big], [0.9, 0.9], color_big, on, 10)
     assert np.unique(lab_big).tolist() == [0, 1]
     wide = sam.SamConfig(part_keep_color_dist=0.13, part_keep_max_share=0.6)
-    assert np.unique(sam.resolve_masks([table, big], [0.9, 0.9], color_big, wide, 10)).size == 3
+    assert (
+        np.unique(sam_rules.resolve_masks([table, big], [0.9, 0.9], color_big, wide, 10)).size == 3
+    )
     # Per candidate pair (inner, host): the box differs from the rest of the table, the
     # patch does not. (The table is no candidate inside the box: resolve_masks only asks
     # about masks lying inside a larger one.)
     stack = np.stack(masks)
-    area = sam.mask_overlaps(stack)[1]
-    d = sam.colour_distinct(stack, np.array([[1, 0], [2, 0]]), area, color, 0.13)
+    area = sam_rules.mask_overlaps(stack)[1]
+    d = sam_rules.colour_distinct(stack, np.array([[1, 0], [2, 0]]), area, color, 0.13)
     assert d.tolist() == [True, False]
-    assert sam.colour_distinct(stack, np.zeros((0, 2), int), area, color, 0.13).size == 0
+    assert sam_rules.colour_distinct(stack, np.zeros((0, 2), int), area, color, 0.13).size == 0
 
 
 def test_covered_points_of_other_colour_are_still_prompted() -> None:
@@ -358,24 +360,24 @@ def test_covered_points_of_other_colour_are_still_prompted() -> None:
     color[10:20, 10:20] = (200, 30, 30)  # the box, inside the table mask
     px = np.array([15, 40, 58])
     py = np.array([15, 25, 2])  # on the box, on bare table, outside the table
-    rgb = sam.point_colours(color, px, py)
+    rgb = sam_rules.point_colours(color, px, py)
     np.testing.assert_allclose(rgb[1], 120 / 255, atol=1e-6)
-    assert sam.covers(table, px, py, color, rgb, 0.13).tolist() == [False, True, False]
-    assert sam.covers(table, px, py, color, None, 0.13).tolist() == [True, True, False]
+    assert sam_rules.covers(table, px, py, color, rgb, 0.13).tolist() == [False, True, False]
+    assert sam_rules.covers(table, px, py, color, None, 0.13).tolist() == [True, True, False]
 
 
 def test_gap_points_at_the_heart_of_uncovered_regions() -> None:
     painted = np.ones((40, 60), bool)
     painted[5:25, 5:25] = False  # a 20 x 20 hole: centre (15, 15)
     painted[30:34, 40:44] = False  # 16 px: under 1 % of 2400 px
-    pts = sam.gap_points(painted, 0.01, 8)
+    pts = sam_rules.gap_points(painted, 0.01, 8)
     assert pts.shape == (1, 2)
     assert abs(pts[0, 0] - 15) <= 1 and abs(pts[0, 1] - 15) <= 1
     # Largest first; at most max_n; a region at the frame's edge gets a point inside.
     painted[:, 50:] = False
-    pts = sam.gap_points(painted, 0.0001, 2)
+    pts = sam_rules.gap_points(painted, 0.0001, 2)
     assert len(pts) == 2 and 50 <= pts[0, 0] < 60 and 4 <= pts[0, 1] < 36
-    assert sam.gap_points(np.ones((10, 10), bool), 0.01, 8).shape == (0, 2)
+    assert sam_rules.gap_points(np.ones((10, 10), bool), 0.01, 8).shape == (0, 2)
 
 
 def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
@@ -418,7 +420,7 @@ def test_consensus_picks_masks_many_prompts_agree_on() -> None:
     masks = [shelf.copy() for _ in range(5)] + [other, other]
     masks[1][2, 2:6] = False  # slightly different, still the same mask
     scores = np.array([0.3, 0.5, 0.2, 0.4, 0.1, 0.9, 0.9])
-    picks = sam.consensus_picks(np.stack(masks), scores, 4, 0.8)
+    picks = sam_rules.consensus_picks(np.stack(masks), scores, 4, 0.8)
     assert picks.tolist() == [1]
-    assert sam.consensus_picks(np.stack(masks), scores, 2, 0.8).tolist() == [5, 1]
-    assert sam.consensus_picks(np.stack(masks[:3]), scores[:3], 4, 0.8).size == 0
+    assert sam_rules.consensus_picks(np.stack(masks), scores, 2, 0.8).tolist() == [5, 1]
+    assert sam_rules.consensus_picks(np.stack(masks[:3]), scores[:3], 4, 0.8).size == 0
