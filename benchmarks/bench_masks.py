@@ -53,18 +53,22 @@ def load_frames(scene: Path, step: int, size: tuple[int, int]) -> list[Frame]:
 
 
 def colorize(labels: np.ndarray, color: np.ndarray) -> np.ndarray:
-    """Blend random label colours over the frame, with dark boundaries between labels."""
-    rng = np.random.default_rng(0)
-    lut = rng.integers(40, 255, size=(int(labels.max()) + 1, 3)).astype(np.float32)
-    lut[0] = 0
-    over = lut[labels]
-    alpha = np.where(labels[..., None] > 0, 0.6, 0.0)
-    out = color.astype(np.float32) * (1 - alpha) + over * alpha
+    """Saturated label colours over the frame, dark boundaries between labels, and the
+    pixels no mask holds in dimmed grey, so that what is unmasked stands out (a pale
+    random colour over a pale object read as "no mask")."""
+    from re0.outputs import instance_colors
+
+    n = int(labels.max())
+    lut = instance_colors(n).astype(np.float32)
+    grey = color.astype(np.float32).mean(axis=2, keepdims=True)
+    on = labels[..., None] > 0
+    tinted = color.astype(np.float32) * 0.45 + lut[labels] * 0.55
+    out = np.where(on, tinted, grey * 0.45 + 30.0)
     edge = np.zeros(labels.shape, bool)
     edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
     edge[1:, :] |= labels[1:, :] != labels[:-1, :]
     out[edge] = 0
-    return out.astype(np.uint8)
+    return np.clip(out, 0, 255).astype(np.uint8)
 
 
 def contact_sheet(frames: list[Frame], labels: list[np.ndarray], path: Path, cols: int = 4) -> None:
