@@ -351,7 +351,9 @@ def segment(
         Show a progress bar (None: only on a terminal).
     """
     cfg = config or SegmentConfig()
-    seconds = dict.fromkeys(("read", "masks", *LIFT_STAGES), 0.0)
+    # "register" is an opt-in stage: reported only when it runs.
+    stages = [k for k in LIFT_STAGES if k != "register" or cfg.registration.enabled]
+    seconds = dict.fromkeys(("read", "masks", *stages), 0.0)
     points = np.ascontiguousarray(scene.points, dtype=np.float32)
     votes = VoteTable(scene.n_points)
     observations: list[FrameObservation] = []
@@ -431,8 +433,6 @@ def segment(
     order = np.lexsort((unions[:, 1], unions[:, 0], -union_scores))
     unions, union_scores, union_weights = unions[order], union_scores[order], union_weights[order]
     seconds["unions"] = time.perf_counter() - t0
-    if not cfg.registration.enabled:
-        del seconds["register"]  # an opt-in stage: not reported when it did not run
 
     counts = {
         "frames": len(scene.frame_ids),
