@@ -92,6 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frame-step", type=int, default=10)
     ap.add_argument("--embedder", default="packaged")
     ap.add_argument("--out", type=Path, default=Path("/tmp/re0-bench-sem"))
+    ap.add_argument(
+        "--segment-flag",
+        action="append",
+        default=[],
+        metavar="FLAG",
+        help="pass a flag to re0 segment (e.g. --segment-flag=--no-structure-labels)",
+    )
     args = ap.parse_args(argv)
 
     from re0.cli import main as re0
@@ -110,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         argv_seg = ["segment", str(scene), "--out", str(out), "--masks", args.masks,
                     "--frame-step", str(args.frame_step), "--min-frames", "0",
-                    "--embedder", args.embedder, "--quiet"]  # fmt: skip
+                    "--embedder", args.embedder, "--quiet", *args.segment_flag]  # fmt: skip
         if re0(argv_seg) != 0:
             return 1
         wall = time.perf_counter() - t0

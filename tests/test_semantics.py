@@ -347,6 +347,27 @@ def test_query_end_to_end(
     assert table[0].split()[:3] == ["rank", "instance", "score"] and len(table) == 6
 
 
+def test_floor_and_walls_named_from_geometry(
+    segmented: Path, room: Path, capsys: pytest.CaptureFixture
+) -> None:
+    # ImageNet has no floor or wall: the room's surfaces are named from their geometry,
+    # and every instance so named holds mostly that ground-truth class.
+    z = np.load(segmented / "instances.npz")
+    summary = json.loads((segmented / "summary.json").read_text())
+    named = summary["semantics"]["structure"]
+    assert named.get("floor", 0) >= 1 and named.get("wall", 0) >= 2
+    cls = np.loadtxt(room / "gt" / "room1.txt", dtype=np.int64) // 1000
+    by_geometry = [i for i in summary["instances"] if i["top3"][0] == [i["name"], 0.9]]
+    assert len(by_geometry) == sum(named.values())
+    for inst in by_geometry:
+        sel = z["point_instance"] == inst["id"]
+        assert np.bincount(cls[sel]).argmax() == inst["label"]
+    capsys.readouterr()
+    assert main(["query", str(segmented), "floor", "--json", "--top", "1"]) == 0
+    hit = json.loads(capsys.readouterr().out)["hits"][0]
+    assert summary["instances"][hit["instance"] - 1]["name"] == "floor"
+
+
 def test_query_without_features_is_one_line(
     room: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -244,6 +244,10 @@ def add_semantics_options(p: argparse.ArgumentParser) -> None:
                    help=doc(FusionConfig, "k_scale"))  # fmt: skip
     g.add_argument("--confidence", choices=["instance", "product"], default="instance",
                    help=doc(SegmentConfig, "confidence"))  # fmt: skip
+    from re0.semantics.structure import StructureConfig
+
+    re0_switch(g, "--no-structure-labels", "let the embedder name floors and walls too",
+               StructureConfig)  # fmt: skip
 
 
 def _min_frames(args: argparse.Namespace) -> int:
@@ -285,6 +289,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     vocab = getattr(args, "vocab", None)
     cfg.vocab = None if vocab is None else str(vocab)
     cfg.confidence = getattr(args, "confidence", cfg.confidence)
+    cfg.structure.enabled = not getattr(args, "no_structure_labels", False)
     # A view is "valid" for the fusion by the same k_proj as for the merge (Eq. 6).
     cfg.fusion.k_proj = args.k_proj
     cfg.fusion.k_scale = getattr(args, "k_scale", cfg.fusion.k_scale)
@@ -351,7 +356,7 @@ def semantics_outputs(
         return None, result.scores, {}, {}, {}
     from re0.semantics.stage import run_semantics, semantic_arrays, semantic_summary
 
-    sem = run_semantics(scene, result, embedder, vocab, cfg.fusion, cfg.confidence)
+    sem = run_semantics(scene, result, embedder, vocab, cfg.fusion, cfg.confidence, cfg.structure)
     arrays = semantic_arrays(sem, result.scores)
     info = semantic_summary(sem, cfg.embedder, result.point_instance, result.scores)
     return sem.labels.labels, sem.confidence, arrays, info, sem.seconds

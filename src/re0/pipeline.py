@@ -44,6 +44,7 @@ from re0.scene.readers import SourceConfig
 from re0.scene.scannet import ReadConfig
 from re0.scene.types import Frame, Scene, SceneError
 from re0.semantics.fusion import FusionConfig
+from re0.semantics.structure import StructureConfig
 
 METHODS = ("re0", "paper")
 LIFT_STAGES = ("register", "project", "align", "superpoints", "merge", "planes", "filter", "unions")
@@ -69,6 +70,7 @@ class SegmentConfig:
     planes: PlaneConfig = field(default_factory=PlaneConfig)
     unions: UnionConfig = field(default_factory=UnionConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    structure: StructureConfig = field(default_factory=StructureConfig)
 
     embedder: str = "packaged"
     """Image-text embedder for instance features and labels: ``packaged`` (offline,
@@ -109,6 +111,7 @@ class SegmentConfig:
             self.unions.enabled = False
             self.unions.neighbour_penalty = 0.0
             self.unions.part_penalty = 0.0
+            self.structure.enabled = False
             self.read.min_frames = 0
         return self
 
@@ -326,7 +329,8 @@ def _frame_loop(
                 seconds["project"] += t1 - t0
                 seconds["align"] += t2 - t1
                 camera = np.asarray(pose[:3, 3], dtype=np.float64)
-                observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera))
+                up = -np.asarray(pose[:3, 1], dtype=np.float64)
+                observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera, up))
                 pos += 1
                 bar.update(1)
     return next_id

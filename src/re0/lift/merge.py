@@ -83,6 +83,9 @@ class FrameObservation:
         (row, col) of each point at the processing resolution.
     camera : (3,) float64 or None
         The camera centre in world coordinates.
+    up : (3,) float64 or None
+        The camera's up direction in world coordinates (minus its OpenCV y axis), for
+        naming floors and walls (:mod:`re0.semantics.structure`).
     """
 
     frame: int
@@ -90,6 +93,7 @@ class FrameObservation:
     mask: np.ndarray
     pixel: np.ndarray
     camera: np.ndarray | None = None
+    up: np.ndarray | None = None
 
 
 @dataclass

@@ -24,15 +24,17 @@ hence the default.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from re0.semantics.embedders import Embedder
+from re0.semantics.embedders import Embedder, l2_normalise
 from re0.semantics.fusion import Fusion, FusionConfig, fuse_features
-from re0.semantics.labels import Labels, Vocabulary, label_instances
+from re0.semantics.labels import Labels, Vocabulary, label_instances, vocab_embeddings
+from re0.semantics.structure import KINDS, StructureConfig, scene_up, structure_kinds
 
 if TYPE_CHECKING:
     from re0.pipeline import SegmentResult
@@ -52,12 +54,15 @@ class Semantics:
         score`` (``confidence_mode = "product"``).
     seconds : dict
         ``features`` (the fusion, Eq. 6-7) and ``labels``.
+    structure : dict
+        How many instances were named floor / wall / ceiling from their geometry.
     """
 
     fusion: Fusion
     labels: Labels
     confidence: np.ndarray
     seconds: dict[str, float]
+    structure: dict[str, int] = dataclasses.field(default_factory=dict)
 
 
 def run_semantics(
@@ -67,14 +72,27 @@ def run_semantics(
     vocab: Vocabulary,
     config: FusionConfig | None = None,
     confidence_mode: str = "instance",
+    structure: StructureConfig | None = None,
 ) -> Semantics:
     """Fuse one feature per instance, label it, combine the confidences.
 
     ``confidence_mode``: ``instance`` (the 3D score) or ``product`` (times the label score).
+    ``structure``: name floors, walls and ceilings from their geometry
+    (:mod:`re0.semantics.structure`; None or disabled: the embedder names everything).
     """
     fusion = fuse_features(scene, result, embedder, config)
     t0 = time.perf_counter()
     labels = label_instances(fusion.features, embedder, vocab, fusion.crop_features)
+    named: dict[str, int] = {}
+    if structure is not None and structure.enabled:
+        ups = [o.up for o in result.observations if o.up is not None]
+        up = scene_up(np.asarray(ups)) if ups else None
+        if up is not None:
+            k = int(labels.labels.shape[0])
+            kinds = structure_kinds(scene.points, result.point_instance, k, up, structure)
+            labels, fusion, named = name_structure(
+                labels, fusion, kinds, embedder, vocab, structure.score
+            )
     t_labels = time.perf_counter() - t0
     confidence = np.asarray(result.scores, dtype=np.float64)
     if confidence_mode == "product":
@@ -84,7 +102,52 @@ def run_semantics(
         labels=labels,
         confidence=confidence,
         seconds={"features": fusion.seconds["total"], "labels": t_labels},
+        structure=named,
     )
+
+
+def name_structure(
+    labels: Labels,
+    fusion: Fusion,
+    kinds: np.ndarray,
+    embedder: Embedder,
+    vocab: Vocabulary,
+    score: float,
+) -> tuple[Labels, Fusion, dict[str, int]]:
+    """Labels and features with the instances of ``kinds`` (codes of
+    :data:`re0.semantics.structure.KINDS`) named floor / wall / ceiling: the vocabulary's
+    class of that name (kinds it lacks are left alone), confidence ``score``, the
+    embedder's best class second in ``top_ids``, and the text embedding of the name as the
+    feature, so text queries see them as what they are. Returns copies and the counts."""
+    lower = [n.lower() for n in vocab.names]
+    lab = dataclasses.replace(
+        labels,
+        labels=labels.labels.copy(),
+        scores=labels.scores.copy(),
+        top_ids=labels.top_ids.copy(),
+        top_scores=labels.top_scores.copy(),
+        agreement=labels.agreement.copy(),
+    )
+    features = fusion.features.copy()
+    named: dict[str, int] = {}
+    text: np.ndarray | None = None
+    for code, kind in enumerate(KINDS):
+        rows = np.flatnonzero(kinds == code) if code else np.zeros(0, np.int64)
+        if rows.size == 0 or kind not in lower:
+            continue
+        j = lower.index(kind)
+        if text is None:
+            text = l2_normalise(vocab_embeddings(embedder, vocab).astype(np.float32))
+        lab.top_ids[rows, 1:] = labels.top_ids[rows, :2]
+        lab.top_scores[rows, 1:] = labels.top_scores[rows, :2]
+        lab.top_ids[rows, 0] = vocab.ids[j]
+        lab.top_scores[rows, 0] = score
+        lab.labels[rows] = vocab.ids[j]
+        lab.scores[rows] = score
+        lab.agreement[rows] = 1.0
+        features[rows] = text[j]
+        named[kind] = int(rows.size)
+    return lab, dataclasses.replace(fusion, features=features), named
 
 
 def semantic_arrays(sem: Semantics, instance_scores: np.ndarray) -> dict[str, np.ndarray]:
@@ -147,6 +210,7 @@ def semantic_summary(
         "classes": len(lab.vocab),
         "full_res_crops": bool(fus.full_res),
         "counts": dict(fus.counts),
+        "structure": dict(sem.structure),
         "seconds": {key: round(v, 4) for key, v in fus.seconds.items()},
     }
     return {"semantics": info, "instances": instances}
