@@ -78,3 +78,43 @@ def test_scene_up_needs_cameras_that_agree() -> None:
     assert scene_up(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])) is None
     assert scene_up(np.zeros((0, 3))) is None
     assert not structure_kinds(np.zeros((0, 3)), np.zeros(0, np.int64), 0, up).size
+
+
+def test_named_instances_take_class_score_and_text_feature_only_in_text_space() -> None:
+    from re0.semantics.fusion import Fusion
+    from re0.semantics.labels import Vocabulary, label_instances
+    from re0.semantics.stage import name_structure
+
+    class Axes:
+        """Texts i -> unit axis i (3-d)."""
+
+        name, dim, temperature = "fake:axes", 3, 0.1
+
+        def embed_images(self, images):  # pragma: no cover - not used
+            raise AssertionError
+
+        def embed_texts(self, texts):
+            return np.eye(3, dtype=np.float32)[: len(texts)]
+
+    vocab = Vocabulary(ids=np.array([1, 2, 3]), names=("wall", "chair", "floor"), source="t")
+    feats = np.array([[0, 1, 0], [0, 1, 0], [0.6, 0.8, 0]], np.float32)
+    emb = Axes()
+    labels = label_instances(feats, emb, vocab)
+    z = np.zeros((3, 1))
+    fusion = Fusion(feats, z, z, z, z, z, z, z, True, "fake:axes")
+    kinds = np.array([1, 0, 2], np.int8)  # floor, nothing, wall
+    lab, fus, named = name_structure(labels, fusion, kinds, emb, vocab, 0.9)
+    assert named == {"floor": 1, "wall": 1}
+    assert lab.labels.tolist() == [3, 2, 1] and lab.scores[[0, 2]].tolist() == [0.9, 0.9]
+    assert lab.top_ids[0, :2].tolist() == [3, 2]  # the embedder's best class second
+    assert labels.labels.tolist() == [2, 2, 2]  # the input is left as it was
+    np.testing.assert_array_equal(fus.features, feats)  # not a text-space embedder
+    emb.image_features_in_text_space = True  # type: ignore[attr-defined]
+    _, fus, _ = name_structure(labels, fusion, kinds, emb, vocab, 0.9)
+    np.testing.assert_array_equal(fus.features, [[0, 0, 1], [0, 1, 0], [1, 0, 0]])
+    # A vocabulary without these names leaves everything alone.
+    other = Vocabulary(ids=np.array([5, 6, 7]), names=("a", "chair", "b"), source="t")
+    lab2, _, named2 = name_structure(
+        label_instances(feats, emb, other), fusion, kinds, emb, other, 0.9
+    )
+    assert named2 == {} and lab2.labels.tolist() == [6, 6, 6]

@@ -220,6 +220,10 @@ class PackagedEmbedder:
         When the packages that hold the weights are not installed.
     """
 
+    #: Its image features are probability-weighted text embeddings of class names, so a
+    #: text embedding is a feature of the same kind (see ``semantics.stage.name_structure``).
+    image_features_in_text_space = True
+
     #: Input side of EfficientNet-Lite0 (its "same" padding is fixed for 224).
     image_size = 224
     #: EfficientNet-Lite's TF-Lite preprocessing: (x - 127) / 128 (measured sharper on the

@@ -116,9 +116,13 @@ def name_structure(
 ) -> tuple[Labels, Fusion, dict[str, int]]:
     """Labels and features with the instances of ``kinds`` (codes of
     :data:`re0.semantics.structure.KINDS`) named floor / wall / ceiling: the vocabulary's
-    class of that name (kinds it lacks are left alone), confidence ``score``, the
-    embedder's best class second in ``top_ids``, and the text embedding of the name as the
-    feature, so text queries see them as what they are. Returns copies and the counts."""
+    class of that name (kinds it lacks are left alone), confidence ``score`` and the
+    embedder's best class second in ``top_ids``. With an embedder whose image features
+    are mixtures of text embeddings (``image_features_in_text_space``: the packaged one)
+    the feature becomes the text embedding of the name, so text queries see them as what
+    they are; a CLIP feature stays the image's (CLIP's text-to-text cosines are far
+    higher than its image-to-text ones, so a text feature would top every query).
+    Returns copies and the counts."""
     lower = [n.lower() for n in vocab.names]
     lab = dataclasses.replace(
         labels,
@@ -129,6 +133,7 @@ def name_structure(
         agreement=labels.agreement.copy(),
     )
     features = fusion.features.copy()
+    as_text = bool(getattr(embedder, "image_features_in_text_space", False))
     named: dict[str, int] = {}
     text: np.ndarray | None = None
     for code, kind in enumerate(KINDS):
@@ -136,7 +141,7 @@ def name_structure(
         if rows.size == 0 or kind not in lower:
             continue
         j = lower.index(kind)
-        if text is None:
+        if text is None and as_text:
             text = l2_normalise(vocab_embeddings(embedder, vocab).astype(np.float32))
         lab.top_ids[rows, 1:] = labels.top_ids[rows, :2]
         lab.top_scores[rows, 1:] = labels.top_scores[rows, :2]
@@ -145,7 +150,8 @@ def name_structure(
         lab.labels[rows] = vocab.ids[j]
         lab.scores[rows] = score
         lab.agreement[rows] = 1.0
-        features[rows] = text[j]
+        if text is not None:
+            features[rows] = text[j]
         named[kind] = int(rows.size)
     return lab, dataclasses.replace(fusion, features=features), named
 

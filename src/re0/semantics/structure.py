@@ -14,10 +14,11 @@ mean, scatter from ``bincount``), so it costs a 3 x 3 eigen solve per instance p
 side test of a point sample against each candidate plane.
 
 An instance that passes takes the vocabulary's class of that name (``floor``, ``wall``,
-``ceiling``, when the vocabulary has it), label confidence ``StructureConfig.score``,
-and as its feature the text embedding of that name, so a text query for "floor" finds
-it and one for "chair" no longer does. Other instances are left as the embedder made
-them. The class-agnostic evaluation does not see labels; the ScanNet200 evaluation
+``ceiling``, when the vocabulary has it) and label confidence ``StructureConfig.score``;
+with the packaged embedder also the text embedding of that name as its feature, so a
+text query for "floor" finds it and one for "folded chair" no longer does
+(:func:`re0.semantics.stage.name_structure`). Other instances are left as the embedder
+made them. The class-agnostic evaluation does not see labels; the ScanNet200 evaluation
 leaves walls and floors out, so a floor no longer counts as a false "folded chair".
 """
 
@@ -39,9 +40,9 @@ class StructureConfig:
 
     enabled: bool = True
     """Name floors, walls and ceilings from their geometry (overrides the embedder's
-    label and feature for those instances only). Needs the cameras' up direction; a
-    scan whose cameras do not agree on one (mean up vector shorter than 0.5) is left
-    alone."""
+    label, and with the packaged embedder the feature, for those instances only).
+    Needs the cameras' up direction; a scan whose cameras do not agree on one (mean up
+    vector shorter than 0.5) is left alone."""
 
     max_tilt: float = 10.0
     """Degrees: a floor's or ceiling's normal within this of up, a wall's within this
