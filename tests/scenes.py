@@ -1,4 +1,4 @@
-"""Tiny hand-made scans in ScanNet layout for reader and CLI tests."""
+"""Tiny hand-made scans in ScanNet layout for reader and CLI tests, and a fake embedder."""
 
 from __future__ import annotations
 
@@ -50,3 +50,17 @@ def plane_scene(
     pts = np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, 2.0)], 1).astype(np.float32)
     write_ply(root / f"{root.name}_vh_clean_2.ply", pts, np.full((len(pts), 3), 200, np.uint8))
     return root
+
+
+class AxisEmbedder:
+    """Texts i -> unit axis i (3-d); for labels with a known answer."""
+
+    name = "fake:axes"
+    dim = 3
+    temperature = 0.1
+
+    def embed_images(self, images):
+        raise AssertionError("not used")
+
+    def embed_texts(self, texts):
+        return np.eye(3, dtype=np.float32)[: len(texts)]

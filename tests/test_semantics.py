@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from scenes import AxisEmbedder
 
 from re0.cli import main
 from re0.scene.synth import SynthConfig, write_scene
@@ -394,20 +395,6 @@ def test_batch_fingerprint_follows_semantics_options(room: Path, tmp_path: Path)
     assert with_vocab != fp
     vocab.write_text("table\n")  # same path, other contents
     assert fingerprint(room, {**base, "vocab": vocab}) != with_vocab
-
-
-class AxisEmbedder:
-    """Texts i -> unit axis i (3-d); for labels with a known answer."""
-
-    name = "fake:axes"
-    dim = 3
-    temperature = 0.1
-
-    def embed_images(self, images):
-        raise AssertionError("not used")
-
-    def embed_texts(self, texts):
-        return np.eye(3, dtype=np.float32)[: len(texts)]
 
 
 def test_labels_known_answer() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scenes import AxisEmbedder
 
 from re0.semantics.structure import KINDS, level_up, scene_up, structure_kinds
 
@@ -85,20 +86,9 @@ def test_named_instances_take_class_score_and_text_feature_only_in_text_space() 
     from re0.semantics.labels import Vocabulary, label_instances
     from re0.semantics.stage import name_structure
 
-    class Axes:
-        """Texts i -> unit axis i (3-d)."""
-
-        name, dim, temperature = "fake:axes", 3, 0.1
-
-        def embed_images(self, images):  # pragma: no cover - not used
-            raise AssertionError
-
-        def embed_texts(self, texts):
-            return np.eye(3, dtype=np.float32)[: len(texts)]
-
     vocab = Vocabulary(ids=np.array([1, 2, 3]), names=("wall", "chair", "floor"), source="t")
     feats = np.array([[0, 1, 0], [0, 1, 0], [0.6, 0.8, 0]], np.float32)
-    emb = Axes()
+    emb = AxisEmbedder()
     labels = label_instances(feats, emb, vocab)
     z = np.zeros((3, 1))
     fusion = Fusion(feats, z, z, z, z, z, z, z, True, "fake:axes")

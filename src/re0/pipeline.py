@@ -231,6 +231,10 @@ def scene_superpoints(
     return given if given is not None else cached_superpoints(points, scene.colors, config)
 
 
+#: A frame with its mask-hygiene job and its pose-refinement job (None when off).
+_FrameJobs = tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]
+
+
 def _cleaned_batches(
     scene: Scene,
     provider: MaskProvider,
@@ -238,14 +242,14 @@ def _cleaned_batches(
     seconds: dict[str, float],
     hygiene: ThreadPoolExecutor,
     register: Callable[[Frame], np.ndarray] | None = None,
-) -> Iterator[list[tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]]]:
+) -> Iterator[list[_FrameJobs]]:
     """Batches of frames with their mask hygiene (and, with ``register``, their pose
     refinement) submitted to ``hygiene``, one batch ahead: a batch is yielded only once
     the next one's hygiene is queued, so the second thread cleans batch k + 1 while the
     caller projects and aligns batch k (within one batch its first frame would otherwise
     always wait for its own cleaning)."""
     batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
-    ahead: list[tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]] | None = None
+    ahead: list[_FrameJobs] | None = None
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
         t0 = time.perf_counter()
         label_images = _predict(provider, batch)

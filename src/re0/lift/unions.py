@@ -151,6 +151,12 @@ def instance_moments(
     return n, mean, scatter
 
 
+def uniform_extent(var: np.ndarray) -> np.ndarray:
+    """``sqrt(12 var)``: the length of a uniform segment with variance ``var`` (negative
+    round-off read as 0), the extent that moments give an instance or a union."""
+    return np.sqrt(12.0 * np.maximum(var, 0.0))
+
+
 def pair_spans(
     pairs: np.ndarray, n: np.ndarray, mean: np.ndarray, scatter: np.ndarray
 ) -> np.ndarray:
@@ -165,7 +171,7 @@ def pair_spans(
     # Parallel-axis rule: the union's scatter is both scatters plus the spread of the means.
     s = scatter[a] + scatter[b] + (na * nb / tot)[:, None, None] * d[:, :, None] * d[:, None, :]
     lam = np.linalg.eigvalsh(s / tot[:, None, None])[:, -1]
-    return np.sqrt(12.0 * np.maximum(lam, 0.0))
+    return uniform_extent(lam)
 
 
 #: ``views(pairs) -> (together, apart)``: per pair of instances (1-based ids), the frames

@@ -136,8 +136,8 @@ def name_structure(
     as_text = bool(getattr(embedder, "image_features_in_text_space", False))
     named: dict[str, int] = {}
     text: np.ndarray | None = None
-    for code, kind in enumerate(KINDS):
-        rows = np.flatnonzero(kinds == code) if code else np.zeros(0, np.int64)
+    for code, kind in enumerate(KINDS[1:], start=1):
+        rows = np.flatnonzero(kinds == code)
         if rows.size == 0 or kind not in lower:
             continue
         j = lower.index(kind)

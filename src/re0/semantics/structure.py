@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from re0.lift.unions import instance_moments
+from re0.lift.unions import instance_moments, uniform_extent
 
 #: The kinds, as codes: 0 = none.
 KINDS = ("", "floor", "wall", "ceiling")
@@ -152,7 +152,7 @@ def structure_kinds(
     lam, vec = np.linalg.eigh(cov)  # ascending: vec[:, :, 0] is the plane normal
     normal = vec[:, :, 0]
     thin = (np.sqrt(np.maximum(lam[:, 0], 0.0)) <= cfg.max_thickness) & (n >= 3)
-    ext = lambda var: np.sqrt(12.0 * np.maximum(var, 0.0))  # noqa: E731
+    ext = uniform_extent
     up = level_up(np.asarray(up, np.float64), normal, n, thin & (ext(lam[:, 1]) >= 0.5))
     cos_up = np.abs(normal @ up)
     heights = pts @ up
