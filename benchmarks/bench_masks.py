@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from re0.masks.sam import SamConfig, SamProvider  # noqa: E402
+from re0.pictures import overlay  # noqa: E402
 from re0.scene.types import Frame, Intrinsics  # noqa: E402
 
 
@@ -52,25 +53,6 @@ def load_frames(scene: Path, step: int, size: tuple[int, int]) -> list[Frame]:
     return frames
 
 
-def colorize(labels: np.ndarray, color: np.ndarray) -> np.ndarray:
-    """Saturated label colours over the frame, dark boundaries between labels, and the
-    pixels no mask holds in dimmed grey, so that what is unmasked stands out (a pale
-    random colour over a pale object read as "no mask")."""
-    from re0.outputs import instance_colors
-
-    n = int(labels.max())
-    lut = instance_colors(n).astype(np.float32)
-    grey = color.astype(np.float32).mean(axis=2, keepdims=True)
-    on = labels[..., None] > 0
-    tinted = color.astype(np.float32) * 0.45 + lut[labels] * 0.55
-    out = np.where(on, tinted, grey * 0.45 + 30.0)
-    edge = np.zeros(labels.shape, bool)
-    edge[:, 1:] |= labels[:, 1:] != labels[:, :-1]
-    edge[1:, :] |= labels[1:, :] != labels[:-1, :]
-    out[edge] = 0
-    return np.clip(out, 0, 255).astype(np.uint8)
-
-
 def contact_sheet(frames: list[Frame], labels: list[np.ndarray], path: Path, cols: int = 4) -> None:
     """Write frame | masks pairs in a grid, with frame id and mask count."""
     h, w = frames[0].color.shape[:2]
@@ -81,7 +63,7 @@ def contact_sheet(frames: list[Frame], labels: list[np.ndarray], path: Path, col
         r, c = divmod(k, cols)
         x, y = c * (2 * w + 8), r * (h + 16)
         sheet.paste(Image.fromarray(f.color), (x, y + 14))
-        sheet.paste(Image.fromarray(colorize(lab, f.color)), (x + w, y + 14))
+        sheet.paste(Image.fromarray(overlay(f.color, lab)), (x + w, y + 14))
         n = len(np.unique(lab[lab > 0]))
         draw.text((x + 2, y + 1), f"frame {f.index}: {n} masks", fill="black")
     path.parent.mkdir(parents=True, exist_ok=True)

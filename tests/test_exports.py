@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from re0.outputs import instance_colors, label_colors, write_segmentation
+from re0.outputs import write_segmentation
+from re0.pictures import instance_colors, label_colors
 from re0.scene.ply import read_ply
 
 

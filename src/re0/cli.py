@@ -29,6 +29,7 @@ from re0.lift.registration import RegistrationConfig, check_poses
 from re0.lift.superpoints import SuperpointConfig
 from re0.lift.unions import UnionConfig
 from re0.masks.hygiene import HygieneConfig
+from re0.pictures import ViewsConfig
 from re0.scene.fuse import FuseConfig
 from re0.scene.readers import FORMATS, SourceConfig, parse_intrinsics
 from re0.scene.scannet import ReadConfig, parse_size
@@ -113,6 +114,8 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("outputs")
     g.add_argument("--export-instances", action="store_true",
                    help="also write one PLY per instance (instances/<scene>_NNN.ply)")  # fmt: skip
+    g.add_argument("--views", type=int, default=ViewsConfig.frames, metavar="N",
+                   help=doc(ViewsConfig, "frames"))  # fmt: skip
     g = p.add_argument_group("3D stages")
     g.add_argument(
         "--method",
@@ -290,6 +293,7 @@ def segment_config(args: argparse.Namespace) -> Any:
     cfg.vocab = None if vocab is None else str(vocab)
     cfg.confidence = getattr(args, "confidence", cfg.confidence)
     cfg.structure.enabled = not getattr(args, "no_structure_labels", False)
+    cfg.views.frames = getattr(args, "views", cfg.views.frames)
     # A view is "valid" for the fusion by the same k_proj as for the merge (Eq. 6).
     cfg.fusion.k_proj = args.k_proj
     cfg.fusion.k_scale = getattr(args, "k_scale", cfg.fusion.k_scale)
@@ -394,7 +398,8 @@ def run_segment(
     """Read, segment and write one scene; returns the summary."""
     from re0.lift.unions import union_scores
     from re0.masks.providers import make_provider
-    from re0.outputs import prepare_out_dir, write_segmentation
+    from re0.outputs import instance_names, prepare_out_dir, write_segmentation
+    from re0.pictures import camera_views
     from re0.pipeline import segment
     from re0.scene.readers import open_scene
     from re0.semantics.labels import make_vocab
@@ -437,6 +442,15 @@ def run_segment(
     }
     if pose_offset is not None:
         summary["pose_offset"] = pose_offset
+    views = camera_views(
+        scene,
+        result.point_instance,
+        result.frame_ids,
+        # Without semantics (--embedder none) the instances have numbers only.
+        instance_names(np.zeros(result.n_instances) if labels is None else labels, summary),
+        cfg.projection,
+        cfg.views,
+    )
     names = write_segmentation(
         out,
         scene.name,
@@ -453,6 +467,7 @@ def run_segment(
         union_scores=union_scores(
             result.unions, confidence, cfg.unions.score_factor, result.union_weights
         ),
+        views=views,
     )
     seconds["write"] = time.perf_counter() - t0
     summary["outputs"] = {key: str(p) for key, p in names.items()}
@@ -665,6 +680,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"\nscene: {scene_dir}   ground truth: {scene_dir / 'gt'}")
     look = rows[-1][6]
     print(f"look at the result: {look}/{scene_dir.name}_topdown.png (top-down view),")
+    print(f"                    {look}/{scene_dir.name}_views.jpg (seen from the cameras),")
     print(f"                    {look}/{scene_dir.name}_instances.ply (any PLY viewer),")
     print(f"                    re0 view {look}   (in the browser)")
     print(f'search it:          re0 query {look} "table"')

@@ -19,106 +19,9 @@ import numpy as np
 
 from re0.lift.filter import instance_groups
 from re0.lift.unions import union_masks
+from re0.pictures import instance_colors, label_colors, topdown_marks, topdown_png
 from re0.scene.ply import write_ply
 from re0.scene.types import SceneError
-
-
-def instance_colors(n: int, seed: int = 0) -> np.ndarray:
-    """(n + 1, 3) uint8 distinct colours; row 0 (no instance) is grey."""
-    k = np.arange(n, dtype=np.float64)
-    hue = (k * 0.618033988749895 + 0.1 * seed) % 1.0
-    sat = 0.55 + 0.35 * ((k * 0.37) % 1.0)
-    val = 0.75 + 0.25 * ((k * 0.53) % 1.0)
-    h6 = hue * 6
-    i = np.floor(h6).astype(int) % 6
-    f = h6 - np.floor(h6)
-    p, q, t = val * (1 - sat), val * (1 - sat * f), val * (1 - sat * (1 - f))
-    table = np.stack(
-        [
-            np.choose(i, [val, q, p, p, t, val]),
-            np.choose(i, [t, val, val, q, p, p]),
-            np.choose(i, [p, p, t, val, val, q]),
-        ],
-        axis=1,
-    )
-    out = np.vstack([[0.5, 0.5, 0.5], table]) if n else np.array([[0.5, 0.5, 0.5]])
-    return (out * 255).round().astype(np.uint8)
-
-
-def topdown_png(
-    points: np.ndarray,
-    colors: np.ndarray,
-    size: int = 800,
-    z_max: float | None = None,
-    cell: float = 0.025,
-    marks: list[tuple[float, float, str]] | None = None,
-) -> bytes:
-    """A top-down quick look: each pixel shows the highest point above it.
-
-    Parameters
-    ----------
-    points : (N, 3) float32, z up
-    colors : (N, 3) uint8
-    size : int
-        Longer image side in pixels, at least (cells are upscaled by an integer factor).
-    z_max : float, optional
-        Points above this height are left out (a ceiling would hide the room); default:
-        the 95th percentile of z plus 5 cm.
-    cell : float
-        Metres per cell: about the point spacing of a fused scan, so surfaces come out
-        solid rather than as dots.
-    marks : list of (x, y, text), optional
-        Texts written at these world positions (instance numbers and labels).
-
-    Returns
-    -------
-    bytes
-        A PNG image.
-    """
-    from PIL import Image
-
-    if points.shape[0] == 0:
-        img = np.full((size, size, 3), 255, np.uint8)
-    else:
-        z = points[:, 2]
-        top = float(np.percentile(z, 95)) + 0.05 if z_max is None else z_max
-        keep = z <= top
-        p, c = points[keep], colors[keep]
-        lo, hi = p[:, :2].min(axis=0), p[:, :2].max(axis=0)
-        scale = 1.0 / cell
-        w, h = (np.ceil((hi - lo) * scale).astype(int) + 1).tolist()
-        col = ((p[:, 0] - lo[0]) * scale).astype(np.int64)
-        row = ((hi[1] - p[:, 1]) * scale).astype(np.int64)  # north up
-        pix = row * w + col
-        # Sort by pixel, then height: the last entry per pixel is its highest point.
-        order = np.lexsort((p[:, 2], pix))
-        last = np.r_[pix[order][1:] != pix[order][:-1], True]
-        img = np.full((h * w, 3), 255, np.uint8)
-        img[pix[order][last]] = c[order][last]
-        img = img.reshape(h, w, 3)
-        rep = max(1, size // max(h, w))
-        img = np.repeat(np.repeat(img, rep, axis=0), rep, axis=1)
-    pic = Image.fromarray(img)
-    if marks and points.shape[0]:
-        from PIL import ImageDraw
-
-        draw = ImageDraw.Draw(pic)
-        for x, y, text in marks:
-            u = (x - lo[0]) * scale * rep
-            v = (hi[1] - y) * scale * rep
-            # Dark text on a light halo: readable over any instance colour.
-            draw.text((u, v), text, fill=(0, 0, 0), anchor="mm", stroke_width=2,
-                      stroke_fill=(255, 255, 255))  # fmt: skip
-    buf = io.BytesIO()
-    pic.save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def label_colors(labels: np.ndarray) -> np.ndarray:
-    """(len(labels), 3) uint8: a colour per class id, the same id the same colour in
-    every scene (row ``id`` of :func:`instance_colors`); id 0 (unknown) is grey."""
-    labels = np.asarray(labels, np.int64)
-    return instance_colors(int(labels.max(initial=0)))[np.maximum(labels, 0)]
 
 
 def _write_extra_plys(
@@ -165,27 +68,6 @@ def instance_names(labels: np.ndarray, summary: dict[str, Any] | None = None) ->
 
     names = dict(SCANNET200_CLASSES)
     return [names.get(int(v), "") if v > 0 else "" for v in np.asarray(labels).tolist()]
-
-
-def topdown_marks(
-    points: np.ndarray, point_instance: np.ndarray, names: list[str], most: int = 40
-) -> list[tuple[float, float, str]]:
-    """``(x, y, "k name")`` at the median x, y of each instance, for the ``most``
-    instances with the most points (walls and floor included: they are labelled too)."""
-    k = len(names)
-    if k == 0:
-        return []
-    counts = np.bincount(point_instance, minlength=k + 1)[1:]
-    keep = np.sort(np.argsort(-counts, kind="stable")[:most]) + 1
-    order, bounds = instance_groups(point_instance, k)
-    marks = []
-    for i in keep.tolist():
-        idx = order[bounds[i - 1] : bounds[i]]
-        if idx.size == 0:
-            continue
-        x, y = np.median(points[idx, :2], axis=0).tolist()
-        marks.append((float(x), float(y), f"{i} {names[i - 1]}".strip()))
-    return marks
 
 
 def mask_file_bytes(mask: np.ndarray) -> bytes:
@@ -249,6 +131,7 @@ def write_segmentation(
     export_instances: bool = False,
     unions: np.ndarray | None = None,
     union_scores: np.ndarray | None = None,
+    views: bytes | None = None,
 ) -> dict[str, Path]:
     """Write all outputs of one scene atomically.
 
@@ -280,6 +163,9 @@ def write_segmentation(
         labelled with the larger instance's class), and ``unions`` in the npz.
     union_scores : (M,) float, optional
         Their confidences (required with ``unions``).
+    views : bytes, optional
+        The camera-view sheet (a JPEG, :func:`re0.pictures.camera_views`), written as
+        ``<scene>_views.jpg``.
     """
     out = prepare_out_dir(out)
     # Staging folders of a run that was killed: never part of the outputs, so remove.
@@ -331,6 +217,11 @@ def write_segmentation(
         topdown = topdown_png(points, colors, marks=marks)
         _write_bytes(stage / f"{scene_name}_topdown.png", topdown)
         names["topdown"] = out / f"{scene_name}_topdown.png"
+        if views is not None:
+            _write_bytes(stage / f"{scene_name}_views.jpg", views)
+            names["views"] = out / f"{scene_name}_views.jpg"
+        else:  # an earlier run's sheet would show other instances
+            (out / f"{scene_name}_views.jpg").unlink(missing_ok=True)
         summary = dict(summary)
         summary["outputs"] = {key: str(p) for key, p in names.items()}
         _write_bytes(stage / "summary.json", json.dumps(summary, indent=2).encode())

@@ -40,6 +40,7 @@ from re0.lift.unions import UnionConfig, union_proposals
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.masks.hygiene import HygieneConfig, clean_labels
+from re0.pictures import ViewsConfig
 from re0.scene.readers import SourceConfig
 from re0.scene.scannet import ReadConfig
 from re0.scene.types import Frame, Scene, SceneError
@@ -71,6 +72,7 @@ class SegmentConfig:
     unions: UnionConfig = field(default_factory=UnionConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     structure: StructureConfig = field(default_factory=StructureConfig)
+    views: ViewsConfig = field(default_factory=ViewsConfig)
 
     embedder: str = "packaged"
     """Image-text embedder for instance features and labels: ``packaged`` (offline,

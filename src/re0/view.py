@@ -28,7 +28,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from re0.outputs import instance_colors, instance_names, label_colors
+from re0.outputs import instance_names
+from re0.pictures import instance_colors, label_colors
 from re0.scene.ply import read_ply
 from re0.scene.types import SceneError
 
