@@ -21,6 +21,7 @@ from re0.pictures import (
 )
 from re0.scene.scannet import ReadConfig, read_scannet
 from re0.scene.synth import SynthConfig, generate, write_scene
+from re0.scene.types import Frame, Intrinsics
 
 SIZE = (60, 80)
 
@@ -60,6 +61,27 @@ def test_fill_closes_the_gaps_between_sparse_points(room: tuple[Path, np.ndarray
     filled = frame_instances(sparse, gt_points[::4], frame, fill_px=3)
     assert (filled >= 0).sum() > (dots >= 0).sum()
     assert (filled[dots >= 0] == dots[dots >= 0]).all()  # hit pixels keep their label
+
+
+def test_fill_stays_on_its_surface() -> None:
+    """Points cover the left half of a frame at 1 m; the right half's depth decides
+    whether the gaps next to the edge are filled (same surface) or not (background)."""
+    k = Intrinsics(40.0, 40.0, 19.5, 14.5, 40, 30)
+    cols = np.arange(20)
+    rows = np.arange(30)
+    c, r = (g.ravel() for g in np.meshgrid(cols, rows))
+    # One point at the centre of every left-half pixel, at z = 1 (identity pose).
+    pts = np.stack([(c - k.cx) / k.fx, (r - k.cy) / k.fy, np.ones(c.size)], 1).astype(np.float32)
+    inst = np.ones(c.size, np.int32)
+    for far, filled in ((3.0, False), (1.0, True)):
+        depth = np.ones((30, 40), np.float32)
+        depth[:, 20:] = far
+        frame = Frame(0, np.zeros((30, 40, 3), np.uint8), depth, np.eye(4), k)
+        img = frame_instances(pts, inst, frame, fill_px=6)
+        assert (img[:, :20] == 1).all()
+        assert (img[:, 20:26] == 1).all() == filled
+        assert (img[:, 20:26] == -1).all() != filled
+        assert (img[:, 27:] == -1).all()  # beyond fill_px: nothing
 
 
 def test_pick_frames_spreads_evenly() -> None:

@@ -19,6 +19,9 @@ from re0.lift.filter import instance_groups
 from re0.lift.projection import ProjectionConfig, project
 from re0.scene.types import Frame, Scene
 
+#: Relative depth agreement for the sheet's gap filling: |d - d_src| < 0.04 (1 + d) m.
+FILL_DEPTH_TOL = 0.04
+
 
 @dataclass
 class ViewsConfig:
@@ -32,10 +35,11 @@ class ViewsConfig:
     columns: int = 2
     """Photo | instances pairs per row of the sheet."""
 
-    fill_px: int = 3
+    fill_px: int = 6
     """Pixels with depth but no projected point take the instance of the nearest pixel
-    that has one, up to this many pixels away: the fused cloud (about 1.5 cm spacing) is
-    sparser than the pixels of a close surface, which would otherwise read as dots."""
+    that has one, up to this many pixels away and where the two pixels' depths agree
+    (within 4 cm + 4 %): a cloud (fused at about 1.5 cm, or a mesh's vertices) is sparser
+    than the pixels of a close surface, which would otherwise read as dots."""
 
     mark_frac: float = 0.01
     """Instances covering at least this share of a frame get their number and name
@@ -196,7 +200,7 @@ def frame_instances(
     point_instance: np.ndarray,
     frame: Frame,
     projection: ProjectionConfig | None = None,
-    fill_px: int = 3,
+    fill_px: int = 6,
 ) -> np.ndarray:
     """The instance seen at each pixel of a frame.
 
@@ -223,7 +227,11 @@ def frame_instances(
     hit = img >= 0
     if fill_px > 0 and hit.any() and not hit.all():
         dist, (ii, jj) = ndimage.distance_transform_edt(~hit, return_indices=True)
-        near = (dist <= fill_px) & (np.asarray(frame.depth) > 0)
+        depth = np.asarray(frame.depth, np.float32)
+        # Only across the same surface: where the frame's depth at the pixel and at the
+        # pixel it copies from agree, so a silhouette does not bleed onto the background.
+        same = np.abs(depth - depth[ii, jj]) < FILL_DEPTH_TOL * (1.0 + depth)
+        near = (dist <= fill_px) & (depth > 0) & same
         img = np.where(near, img[ii, jj], -1)
     return img
 
