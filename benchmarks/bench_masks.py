@@ -9,7 +9,11 @@ per frame. Writes a contact sheet PNG (frame | coloured masks) outside the repos
 Usage::
 
     python benchmarks/bench_masks.py [--scene DIR] [--step 10] [--size 240x320]
-        [--out /tmp/re0_bench/masks_contact.png] [--set field=value ...]
+        [--out /tmp/re0_bench/masks_contact.png] [--set field=value ...] [--with-3d]
+
+``--with-3d`` adds a third panel per frame: the instances of ``re0 segment`` (CLI
+defaults) seen from that frame, so the sheet shows the masks and what the 3D stages made
+of them side by side.
 """
 
 from __future__ import annotations
@@ -53,21 +57,58 @@ def load_frames(scene: Path, step: int, size: tuple[int, int]) -> list[Frame]:
     return frames
 
 
-def contact_sheet(frames: list[Frame], labels: list[np.ndarray], path: Path, cols: int = 4) -> None:
-    """Write frame | masks pairs in a grid, with frame id and mask count."""
+def contact_sheet(
+    frames: list[Frame],
+    labels: list[np.ndarray],
+    path: Path,
+    cols: int = 4,
+    instances: list[tuple[np.ndarray, np.ndarray]] | None = None,
+) -> None:
+    """Write frame | masks (| 3D instances) panels in a grid, with frame id and counts."""
     h, w = frames[0].color.shape[:2]
+    extra = [None] * len(frames) if instances is None else instances
+    per = 2 if instances is None else 3  # images per frame
     rows = (len(frames) + cols - 1) // cols
-    sheet = Image.new("RGB", (cols * 2 * w + (cols - 1) * 8, rows * (h + 16)), "white")
+    sheet = Image.new("RGB", (cols * per * w + (cols - 1) * 8, rows * (h + 16)), "white")
     draw = ImageDraw.Draw(sheet)
-    for k, (f, lab) in enumerate(zip(frames, labels, strict=True)):
+    for k, (f, lab, inst) in enumerate(zip(frames, labels, extra, strict=True)):
         r, c = divmod(k, cols)
-        x, y = c * (2 * w + 8), r * (h + 16)
+        x, y = c * (per * w + 8), r * (h + 16)
         sheet.paste(Image.fromarray(f.color), (x, y + 14))
         sheet.paste(Image.fromarray(overlay(f.color, lab)), (x + w, y + 14))
-        n = len(np.unique(lab[lab > 0]))
-        draw.text((x + 2, y + 1), f"frame {f.index}: {n} masks", fill="black")
+        title = f"frame {f.index}: {len(np.unique(lab[lab > 0]))} masks"
+        if inst is not None:
+            color, ids = inst
+            sheet.paste(Image.fromarray(overlay(color, ids)), (x + 2 * w, y + 14))
+            title += f" | 3D: {len(np.unique(ids[ids > 0]))} instances"
+        draw.text((x + 2, y + 1), title, fill="black")
     path.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(path)
+
+
+def instances_in_frames(
+    scene: Path, step: int, size: tuple[int, int], cfg: SamConfig
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``re0 segment``'s instances (CLI defaults: on scene0378_00 its 64 views, masks
+    from the cache) seen from every ``step``-th frame: (colour, instance image) pairs in
+    the pipeline's processing camera (re0.pictures)."""
+    from re0.masks.cache import CachedProvider
+    from re0.pictures import frame_instances
+    from re0.pipeline import SegmentConfig, segment
+    from re0.scene.scannet import ReadConfig, read_scannet
+
+    seg = SegmentConfig()
+    seg.read = ReadConfig(size=size)
+    seg.apply_method()
+    sc = read_scannet(scene, seg.read)
+    res = segment(sc, CachedProvider(SamProvider(cfg)), seg, progress=False)
+    print(f"3D: {res.n_instances} instances from {len(sc.frame_ids)} views")
+    views = read_scannet(scene, ReadConfig(frame_step=step, min_frames=0, size=size))
+    out = []
+    for i in views.frame_ids:
+        f = views.load_frame(i)
+        out.append((f.color, frame_instances(sc.points, res.point_instance, f, seg.projection)))
+    return out
 
 
 def parse_set(items: list[str]) -> dict[str, object]:
@@ -97,6 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--limit", type=int, default=0, help="only the first N frames (0 = all)")
     ap.add_argument("--set", nargs="*", default=[], help="SamConfig overrides field=value")
+    ap.add_argument(
+        "--with-3d",
+        action="store_true",
+        help="also segment the scan (CLI defaults, masks cached) and show its 3D instances "
+        "from the same frames as a third panel (what the 3D stages make of the masks)",
+    )
     args = ap.parse_args(argv)
     if args.out.suffix.lower() != ".png":
         args.out = args.out / "masks_contact.png"
@@ -140,7 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'prompts/frame':<28}{tot['prompts'] / n:>10.1f}")
     print(f"{'masks/frame (mean)':<28}{np.mean(counts):>10.1f}")
     print(f"{'masks/frame (min-max)':<28}{f'{min(counts)}-{max(counts)}':>10}")
-    contact_sheet(frames, labels, args.out)
+    instances = None
+    if args.with_3d:
+        instances = instances_in_frames(args.scene, args.step, (h, w), cfg)[: len(frames)]
+    contact_sheet(frames, labels, args.out, cols=3 if args.with_3d else 4, instances=instances)
     print(f"contact sheet: {args.out}")
     return 0
 
