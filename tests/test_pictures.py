@@ -141,3 +141,22 @@ def test_cli_writes_the_sheet_and_views_0_removes_it(
     assert (np.ptp(right, axis=2) > 40).mean() > 0.3
     assert main([*argv, "--views", "0"]) == 0
     assert not sheet.exists()
+
+
+def test_sheet_from_the_segmentations_own_projections(room: tuple[Path, np.ndarray]) -> None:
+    """With the segmentation's observations nothing is projected again, and with exact
+    poses the sheet is the same as one projected afresh."""
+    from re0.masks.providers import make_provider
+    from re0.pipeline import SegmentConfig, segment
+
+    root, _ = room
+    cfg = SegmentConfig()
+    cfg.read = ReadConfig(frame_step=2, min_frames=0, size=SIZE)
+    cfg.apply_method()
+    sc = read_scannet(root, cfg.read)
+    res = segment(sc, make_provider("oracle", sc), cfg, progress=False)
+    names = [""] * res.n_instances
+    own = camera_views(sc, res.point_instance, res.frame_ids, names, cfg.projection,
+                       cfg.views, res.observations)  # fmt: skip
+    fresh = camera_views(sc, res.point_instance, res.frame_ids, names, cfg.projection, cfg.views)
+    assert own is not None and own == fresh

@@ -450,6 +450,7 @@ def run_segment(
         instance_names(np.zeros(result.n_instances) if labels is None else labels, summary),
         cfg.projection,
         cfg.views,
+        result.observations,
     )
     names = write_segmentation(
         out,

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from re0.lift.filter import instance_groups
+from re0.lift.merge import FrameObservation
 from re0.lift.projection import ProjectionConfig, project
 from re0.scene.types import Frame, Scene
 
@@ -195,22 +196,25 @@ def overlay(color: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-def frame_instances(
-    points: np.ndarray,
+def paint_instances(
     point_instance: np.ndarray,
-    frame: Frame,
-    projection: ProjectionConfig | None = None,
+    index: np.ndarray,
+    pixel: np.ndarray,
+    depth: np.ndarray,
     fill_px: int = 6,
 ) -> np.ndarray:
-    """The instance seen at each pixel of a frame.
+    """The instance seen at each pixel of a frame, from the points it sees.
 
     Parameters
     ----------
-    points : (N, 3) float32
     point_instance : (N,) int, 0 = none
-    frame : Frame
-    projection : ProjectionConfig
-        The depth test (the segmentation's own, so a pixel shows what the frame voted on).
+    index : (V,) int
+        The points the frame sees (a :class:`re0.lift.projection.Projection`'s, or a
+        segmentation's own ``FrameObservation.index``).
+    pixel : (V, 2) int
+        Their (row, col).
+    depth : (H, W) float32
+        The frame's depth, 0 = none: gaps are filled only where there is depth.
     fill_px : int
         See :attr:`ViewsConfig.fill_px`.
 
@@ -221,19 +225,32 @@ def frame_instances(
     """
     from scipy import ndimage
 
-    pr = project(points, frame.pose, frame.intrinsics, frame.depth, projection)
-    img = np.full(frame.shape, -1, np.int32)
-    img[pr.pixel[:, 0], pr.pixel[:, 1]] = np.asarray(point_instance, np.int32)[pr.index]
+    d = np.asarray(depth, np.float32)
+    img = np.full(d.shape, -1, np.int32)
+    img[pixel[:, 0], pixel[:, 1]] = np.asarray(point_instance, np.int32)[index]
     hit = img >= 0
     if fill_px > 0 and hit.any() and not hit.all():
         dist, (ii, jj) = ndimage.distance_transform_edt(~hit, return_indices=True)
-        depth = np.asarray(frame.depth, np.float32)
         # Only across the same surface: where the frame's depth at the pixel and at the
         # pixel it copies from agree, so a silhouette does not bleed onto the background.
-        same = np.abs(depth - depth[ii, jj]) < FILL_DEPTH_TOL * (1.0 + depth)
-        near = (dist <= fill_px) & (depth > 0) & same
+        same = np.abs(d - d[ii, jj]) < FILL_DEPTH_TOL * (1.0 + d)
+        near = (dist <= fill_px) & (d > 0) & same
         img = np.where(near, img[ii, jj], -1)
     return img
+
+
+def frame_instances(
+    points: np.ndarray,
+    point_instance: np.ndarray,
+    frame: Frame,
+    projection: ProjectionConfig | None = None,
+    fill_px: int = 6,
+) -> np.ndarray:
+    """:func:`paint_instances` of the points ``frame`` sees under the depth test
+    ``projection``, for frames a segmentation did not use (its own ones carry their
+    projections: ``SegmentResult.observations``)."""
+    pr = project(points, frame.pose, frame.intrinsics, frame.depth, projection)
+    return paint_instances(point_instance, pr.index, pr.pixel, frame.depth, fill_px)
 
 
 def pick_frames(frame_ids: Sequence[int], n: int) -> list[int]:
@@ -326,15 +343,26 @@ def camera_views(
     names: Sequence[str],
     projection: ProjectionConfig | None = None,
     config: ViewsConfig | None = None,
+    observations: Sequence[FrameObservation] | None = None,
 ) -> bytes | None:
-    """The camera-view sheet of a segmentation (:func:`views_jpg` of
-    :func:`frame_instances` over :func:`pick_frames` of ``frame_ids``); None without
-    frames to show."""
+    """The camera-view sheet of a segmentation (:func:`views_jpg` over
+    :func:`pick_frames` of ``frame_ids``); None without frames to show.
+
+    With ``observations`` (a segmentation's, one per frame of ``frame_ids``) each panel
+    paints the points that frame voted on, through the pose it was lifted with (refined
+    or not), and nothing is projected again; without, the frames are projected under
+    ``projection``."""
     cfg = config or ViewsConfig()
+    # Observation.frame is the frame's position in frame_ids.
+    seen_by = {} if observations is None else {frame_ids[o.frame]: o for o in observations}
     panels = []
     for fid in pick_frames(frame_ids, cfg.frames):
         frame = scene.load_frame(fid)
-        labels = frame_instances(scene.points, point_instance, frame, projection, cfg.fill_px)
+        if observations is None:
+            labels = frame_instances(scene.points, point_instance, frame, projection, cfg.fill_px)
+        else:
+            obs = seen_by[fid]
+            labels = paint_instances(point_instance, obs.index, obs.pixel, frame.depth, cfg.fill_px)
         seen = np.unique(labels[labels > 0]).size
         panels.append((f"frame {fid}: {seen} instances", frame.color, labels))
     return views_jpg(panels, names, cfg) if panels else None
