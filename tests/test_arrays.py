@@ -51,3 +51,27 @@ def test_column_reductions_match_axis0() -> None:
     lo, hi = col_bounds(x)
     assert np.array_equal(lo, x.min(axis=0)) and np.array_equal(hi, x.max(axis=0))
     np.testing.assert_allclose(col_mean(x), x.mean(axis=0), rtol=1e-5, atol=1e-6)
+
+
+def test_dilate_cells_matches_a_27_cell_dilation() -> None:
+    from scipy import ndimage
+
+    from re0.arrays import dilate_cells
+
+    grid = np.random.default_rng(2).random((9, 7, 6)) > 0.93
+    grid[0, 0, 0] = grid[-1, -1, -1] = True  # corners: nothing wraps round
+    want = ndimage.binary_dilation(grid, structure=np.ones((3, 3, 3), bool))
+    assert np.array_equal(dilate_cells(grid), want)
+    assert not dilate_cells(np.zeros((3, 4, 5), bool)).any()
+
+
+def test_point_grid_cells_hold_their_points() -> None:
+    from re0.arrays import point_grid
+
+    pts = np.random.default_rng(3).uniform(-2, 3, (500, 3))
+    grid = point_grid(pts, 0.25, pad=1)
+    cell = np.stack(np.unravel_index(grid.flat, tuple(grid.dims)), axis=1)
+    # Cells are floor(x / size) shifted by one origin; the padding stays empty.
+    shift = cell - np.floor(pts / 0.25)
+    assert (shift == shift[0]).all()
+    assert cell.min() == 1 and (cell.max(axis=0) == grid.dims - 2).all()

@@ -231,3 +231,25 @@ def test_mean_visibility_averages_alpha_over_the_frames_seeing_an_instance() -> 
     labels = np.array([1, 1, 1, 1, 2, 2], np.int32)
     obs = [_obs(0, [0, 1, 2], [1, 1, 1]), _obs(1, [3, 4, 5], [1, 2, 2])]
     np.testing.assert_allclose(mean_visibility(frame_table(labels, obs)), [0.625, 1.0])
+
+
+def test_fill_with_its_grid_gives_the_labels_of_the_plain_query() -> None:
+    from re0.lift.filter import fill_grid, fill_unassigned
+
+    rng = np.random.default_rng(5)
+    # Three clusters of labelled and unlabelled points, and unlabelled points far off:
+    # the grid skips those, and must not change a single label elsewhere.
+    pts = np.concatenate(
+        [rng.normal(c, 0.05, (400, 3)) for c in ([0, 0, 0], [0.3, 0, 0], [2, 1, 0.5])]
+        + [rng.uniform(5, 6, (300, 3))]
+    ).astype(np.float32)
+    lab = rng.integers(1, 4, len(pts)).astype(np.int32)
+    lab[rng.random(len(pts)) < 0.5] = 0
+    lab[-300:] = 0
+    for radius in (0.02, 0.05, 0.2):
+        plain = fill_unassigned(pts, lab, radius)
+        assert (plain != lab).any()
+        assert np.array_equal(fill_unassigned(pts, lab, radius, fill_grid(pts, radius)), plain)
+    # A grid finer than the radius cannot stand in for the search: it is not used.
+    coarse = fill_unassigned(pts, lab, 0.2, fill_grid(pts, 0.05))
+    assert np.array_equal(coarse, fill_unassigned(pts, lab, 0.2))

@@ -198,3 +198,16 @@ def test_rescoring_only_reorders_and_unions_follow(tmp_path: Path) -> None:
     assert (new.unions[:, 0] < new.unions[:, 1]).all()
     u = union_scores(new.unions, new.scores, UnionConfig().score_factor, new.union_weights)
     np.testing.assert_allclose(new.union_scores, u)
+
+
+def test_touching_pairs_on_a_prebuilt_grid_of_the_whole_cloud() -> None:
+    from re0.arrays import point_grid
+
+    pts, lab, _ = _chairs()
+    lab0 = lab.copy()
+    lab0[lab == 2] = 0
+    grid = point_grid(pts, 0.04)
+    for labels in (lab, lab0):
+        want = touching_pairs(pts, labels, 0.04)
+        got = touching_pairs(pts, labels, 0.04, grid)
+        assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))

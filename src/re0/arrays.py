@@ -11,6 +11,8 @@ pair codes) the range would outgrow the array, and the sort is used as before.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 # The counting pass allocates one slot per possible id: allow a range of a few times
@@ -71,6 +73,47 @@ def col_bounds(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x)
     cols = [x[:, i] for i in range(x.shape[1])]
     return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
+class PointGrid(NamedTuple):
+    """Each point's cell in a dense grid of cubes (:func:`point_grid`)."""
+
+    flat: np.ndarray
+    """(N,) int64 flat (C-order) index of each point's cell."""
+    dims: np.ndarray
+    """(3,) int64 shape of the grid."""
+    size: float
+    """Edge of a cell (m)."""
+    pad: int
+    """Empty cells on every side of the points' bounding box."""
+
+
+def point_grid(points: np.ndarray, size: float, pad: int = 0) -> PointGrid:
+    """The cells of ``size``-sized cubes over the points' bounding box, ``pad`` empty cells
+    added on every side. Cells are ``floor(x / size)`` (an origin at 0), so two points
+    share a cell exactly when their grid coordinates agree, whatever box the grid spans.
+    Depends on the cloud alone: built once per scene, beside the frame loop."""
+    cell = np.floor(np.asarray(points, np.float64) / size).astype(np.int64)
+    lo, hi = col_bounds(cell)
+    cell -= lo - pad
+    dims = hi - lo + 1 + 2 * pad
+    flat = np.asarray(np.ravel_multi_index(cell.T, dims), np.int64)
+    return PointGrid(flat, dims, float(size), int(pad))
+
+
+def dilate_cells(grid: np.ndarray) -> np.ndarray:
+    """3 x 3 x 3 binary dilation of a bool grid: each cell or one of its 26 neighbours
+    set. Three separable passes of shifted ORs (``scipy.ndimage.binary_dilation`` walks
+    the 27-cell structure per cell: several times slower)."""
+    out = grid
+    for axis in range(3):
+        src, out = out, out.copy()
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        out[tuple(hi)] |= src[tuple(lo)]
+        out[tuple(lo)] |= src[tuple(hi)]
+    return out
 
 
 def col_mean(x: np.ndarray) -> np.ndarray:

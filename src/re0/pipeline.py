@@ -15,9 +15,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from re0.arrays import unique_ids
+from re0.arrays import PointGrid, unique_ids
 from re0.lift.align import AlignConfig, align
-from re0.lift.filter import FilterConfig, fill_unassigned, filter_small, relabel, size_prior
+from re0.lift.filter import (
+    FilterConfig,
+    fill_grid,
+    fill_unassigned,
+    filter_small,
+    relabel,
+    size_prior,
+)
 from re0.lift.merge import (
     FrameObservation,
     MergeConfig,
@@ -36,7 +43,7 @@ from re0.lift.superpoints import (
     read_segs_json,
     smooth_labels,
 )
-from re0.lift.unions import UnionConfig, union_proposals
+from re0.lift.unions import UnionConfig, contact_grid, union_proposals
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
 from re0.masks.hygiene import HygieneConfig, clean_labels
@@ -233,6 +240,15 @@ def scene_superpoints(
     return given if given is not None else cached_superpoints(points, scene.colors, config)
 
 
+def _scene_grids(
+    points: np.ndarray, cfg: SegmentConfig
+) -> tuple[PointGrid | None, PointGrid | None]:
+    """The cloud's cells for the fill and for the unions' contact test (None where that
+    stage is off)."""
+    fill = fill_grid(points, cfg.filter.fill_radius) if cfg.filter.fill_radius > 0 else None
+    return fill, contact_grid(points, cfg.unions)
+
+
 #: A frame with its mask-hygiene job and its pose-refinement job (None when off).
 _FrameJobs = tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]
 
@@ -380,10 +396,14 @@ def segment(
     # after the frame loop plus the smoothing.
     with ThreadPoolExecutor(max_workers=1) as pool:
         pending = pool.submit(scene_superpoints, scene, points, cfg.superpoints)
+        # The fill's and the unions' point grids, also of the cloud alone (one pass of
+        # floor / ravel each, 20-30 ms on scene0378_00), queue behind them.
+        grids = pool.submit(_scene_grids, points, cfg)
         next_id = _frame_loop(scene, provider, points, cfg, votes, observations, seconds, bar)
         t0 = time.perf_counter()
         segments = pending.result()
         seconds["superpoints"] += time.perf_counter() - t0
+        fill_cells, contact_cells = grids.result()
     bar.close()
 
     t0 = time.perf_counter()
@@ -411,7 +431,7 @@ def segment(
 
     t0 = time.perf_counter()
     kept = filter_small(detached, cfg.filter.min_points)
-    kept = fill_unassigned(points, kept, cfg.filter.fill_radius)
+    kept = fill_unassigned(points, kept, cfg.filter.fill_radius, fill_cells)
     if segments is not None and cfg.superpoints.after_fill:
         kept = smooth_labels(kept, segments, cfg.superpoints, votes.best)
     tab = frame_table(kept, observations)
@@ -432,7 +452,7 @@ def segment(
     # On the labels as they are (row l-1 = label l): the union candidates also rescore
     # the instances (neighbour penalty), so they are numbered once, afterwards.
     unions, union_scores, union_weights, rescored = union_proposals(
-        points, kept, score_by_label[1:], cfg.unions, views
+        points, kept, score_by_label[1:], cfg.unions, views, contact_cells
     )
     point_instance, old_ids = relabel(kept, np.r_[0.0, rescored])
     scores = rescored[old_ids - 1]

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from re0.arrays import stable_order, unique_inverse
+from re0.arrays import PointGrid, dilate_cells, point_grid, stable_order, unique_inverse
 
 
 @dataclass
@@ -85,7 +85,14 @@ def relabel(
     return newid[inv].astype(np.int32), ids[order].astype(np.int64)
 
 
-def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np.ndarray:
+#: Dense grids for the fill's pre-test hold one bool per cell, three copies at a time;
+#: a larger scan (a building at 5 cm) queries every unlabelled point instead.
+_MAX_FILL_CELLS = 1 << 26
+
+
+def fill_unassigned(
+    points: np.ndarray, labels: np.ndarray, radius: float, grid: PointGrid | None = None
+) -> np.ndarray:
     """Give unlabelled points the label of their nearest labelled point within ``radius``.
 
     Parameters
@@ -93,6 +100,10 @@ def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np
     points : (N, 3) float32
     labels : (N,) int32, 0 = none
     radius : float, metres
+    grid : PointGrid, optional
+        The points' cells, at least ``radius`` wide with one cell of padding
+        (:func:`fill_grid`). With it only the points that can matter enter the k-d tree
+        search (the same labels, in about two thirds of the time).
 
     Returns
     -------
@@ -104,16 +115,43 @@ def fill_unassigned(points: np.ndarray, labels: np.ndarray, radius: float) -> np
     has = labels > 0
     if radius <= 0 or has.all() or not has.any():
         return out
+    src = np.flatnonzero(has)
+    miss = np.flatnonzero(~has)
+    if (
+        grid is not None
+        and grid.size >= radius
+        and grid.pad >= 1
+        and int(np.prod(grid.dims)) <= _MAX_FILL_CELLS
+    ):
+        # A labelled point within ``radius`` lies in the same cell or one of its 26
+        # neighbours. So only unlabelled points next to a labelled cell can be filled
+        # (a third of them on scene0378_00 at frame step 10: most were never seen), and
+        # only labelled points next to those can be the nearest.
+        miss = miss[_near(grid, src)[grid.flat[miss]]]
+        src = src[_near(grid, miss)[grid.flat[src]]]
+        if miss.size == 0:
+            return out
     # An unbalanced, non-compact tree with 32-point leaves builds in half the time and
     # queries faster here (0.11 + 0.07 -> 0.085 s in all on scene0378_00); nearest
     # neighbours are the same.
-    tree = cKDTree(points[has], leafsize=32, balanced_tree=False, compact_nodes=False)
-    dist, idx = tree.query(points[~has], k=1, distance_upper_bound=radius, workers=-1)
+    tree = cKDTree(points[src], leafsize=32, balanced_tree=False, compact_nodes=False)
+    dist, idx = tree.query(points[miss], k=1, distance_upper_bound=radius, workers=-1)
     found = np.isfinite(dist)
-    src = np.flatnonzero(has)
-    miss = np.flatnonzero(~has)
     out[miss[found]] = labels[src[idx[found]]]
     return out
+
+
+def fill_grid(points: np.ndarray, radius: float) -> PointGrid:
+    """The cells :func:`fill_unassigned` pre-tests with: ``radius`` wide, one cell of
+    padding (so the 26-neighbourhood of every occupied cell lies inside the grid)."""
+    return point_grid(points, radius, pad=1)
+
+
+def _near(grid: PointGrid, members: np.ndarray) -> np.ndarray:
+    """(cells,) bool: cells holding one of the points ``members`` or next to one."""
+    occupied = np.zeros(int(np.prod(grid.dims)), bool)
+    occupied[grid.flat[members]] = True
+    return dilate_cells(occupied.reshape(tuple(grid.dims))).reshape(-1)
 
 
 def size_prior(scores: np.ndarray, n_points: np.ndarray, scale: float) -> np.ndarray:

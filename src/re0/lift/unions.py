@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from re0.arrays import col_bounds, unique_counts
+from re0.arrays import PointGrid, point_grid, unique_counts
 from re0.lift.filter import instance_groups
 
 # The mixed-cell test below holds one int64 per grid cell: up to 256 MB for the
@@ -84,9 +84,12 @@ class UnionConfig:
 
 
 def touching_pairs(
-    points: np.ndarray, point_instance: np.ndarray, voxel: float
+    points: np.ndarray, point_instance: np.ndarray, voxel: float, grid: PointGrid | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Instance pairs sharing contact cells, and how many cells each pair shares.
+
+    ``grid``: the cloud's cells of ``voxel`` (:func:`re0.arrays.point_grid`), when built
+    beforehand (the same pairs; the cells of the labelled points are then looked up).
 
     Returns
     -------
@@ -100,11 +103,12 @@ def touching_pairs(
     if not on.any():
         return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
     lab = lab[on]
-    cell = np.floor(np.asarray(points, np.float64)[on] / voxel).astype(np.int64)
-    lo, hi = col_bounds(cell)
-    cell -= lo
-    dims = hi - lo + 1
-    flat = np.asarray(np.ravel_multi_index(cell.T, dims), np.int64)
+    if grid is None or grid.size != voxel:
+        grid = point_grid(np.asarray(points)[on], voxel)
+        flat = grid.flat
+    else:
+        flat = grid.flat[on]
+    dims = grid.dims
     n_lab = int(lab.max()) + 1
     if int(np.prod(dims)) <= _MAX_DENSE_CELLS:
         # Only cells holding two instances or more can make a pair (a few per cent of
@@ -131,6 +135,15 @@ def touching_pairs(
     # Within a cell instances are sorted ascending, so every code is (a < b).
     pairs = np.stack(np.divmod(codes, n_lab), axis=1)
     return pairs, cells.astype(np.int64)
+
+
+def contact_grid(points: np.ndarray, config: UnionConfig) -> PointGrid | None:
+    """The cloud's contact cells for :func:`touching_pairs` (None when no stage needs
+    them). They depend on the cloud alone, so the pipeline builds them beside the frame
+    loop."""
+    if not config.enabled and config.neighbour_penalty <= 0 and config.part_penalty <= 0:
+        return None
+    return point_grid(points, config.voxel)
 
 
 def instance_moments(
@@ -191,6 +204,7 @@ def union_proposals(
     scores: np.ndarray,
     config: UnionConfig | None = None,
     views: PairViews | None = None,
+    grid: PointGrid | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Touching, object-sized instance pairs and their union scores.
 
@@ -204,6 +218,8 @@ def union_proposals(
     config : UnionConfig
     views : PairViews, optional
         The frames' evidence per pair, for ``view_weight`` (without it every weight is 1).
+    grid : PointGrid, optional
+        The cloud's contact cells (:func:`contact_grid`), built beforehand.
 
     Returns
     -------
@@ -222,7 +238,7 @@ def union_proposals(
     empty = np.zeros((0, 2), np.int32), np.zeros(0), np.zeros(0), scores
     if not cfg.enabled and cfg.neighbour_penalty <= 0 and cfg.part_penalty <= 0:
         return empty
-    pairs, cells = touching_pairs(points, point_instance, cfg.voxel)
+    pairs, cells = touching_pairs(points, point_instance, cfg.voxel, grid)
     pairs = pairs[cells >= cfg.min_contact]
     if pairs.shape[0] == 0:
         return empty
