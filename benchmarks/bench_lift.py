@@ -15,7 +15,11 @@ over the paper's); ``--cold`` builds
 superpoints without their on-disk cache (a first run on a new cloud). ``--masks sam``
 lifts the ``sam`` masks of real scans instead (from the mask cache, made on the first
 run, which is not timed: a warm-up run per method precedes the timed ones);
-``--repeat N`` times every method N times, alternating, and reports the median run.
+``--repeat N`` times every method N times, alternating, and reports the median run;
+the ratios to the paper pipeline are then medians of *paired* ratios (each run over the
+paper run of the same round, seconds apart), with their range over the rounds in
+``pair range``: this machine's speed drifts by a third over minutes, which a ratio of
+two medians taken at different moments carries, and a pair taken together does not.
 ``3D s`` is projection to unions without the filter stage (as in earlier figures);
 ``all 3D`` adds the filter stage (small-instance filter, re0's fill of unlabelled points,
 scores), and ``all / paper`` is its ratio to the paper pipeline's. The stage times of
@@ -34,6 +38,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
@@ -149,13 +155,19 @@ def main() -> int:
                 out = subprocess.run(cmd, check=True, capture_output=True, text=True)
                 runs[method].append(json.loads(out.stdout.strip().splitlines()[-1]))
         for method, rs in runs.items():
-            rows.append((name, method, sorted(rs, key=lambda r: r["all_3d"])[len(rs) // 2]))
+            row = dict(sorted(rs, key=lambda r: r["all_3d"])[len(rs) // 2])
+            if "paper" in runs:
+                for key in ("lift", "all_3d"):
+                    pair = [r[key] / p[key] for r, p in zip(rs, runs["paper"], strict=True)]
+                    row[f"{key}_paired"] = float(np.median(pair))
+                    row[f"{key}_range"] = (min(pair), max(pair))
+            rows.append((name, method, row))
 
     head = (
         f"{'scene':<14}{'method':<10}{'frames':>7}{'points':>9}{'read s':>8}{'project':>8}"
         f"{'align':>7}"
         f"{'superpt':>8}{'merge':>7}{'3D s':>7}{'3D/read':>8}{'Mpt*fr/s':>9}{'peak MB':>8}"
-        f"{'3D/paper':>9}{'all 3D':>7}{'all/paper':>10}{'total s':>8}"
+        f"{'3D/paper':>9}{'all 3D':>7}{'all/paper':>10}{'pair range':>12}{'total s':>8}"
     )
     cache = "superpoints built (no cache)" if args.cold else "superpoint cache used"
     print(
@@ -164,12 +176,13 @@ def main() -> int:
     )
     print(head)
     print("-" * len(head))
-    paper = {name: r for name, method, r in rows if method == "paper"}
     for name, method, r in rows:
-        p = paper.get(name)
-        rel = f"{r['lift'] / p['lift']:>9.2f}" if p else f"{'-':>9}"
+        paired = "all_3d_paired" in r
+        rel = f"{r['lift_paired']:>9.2f}" if paired else f"{'-':>9}"
         rel += f"{r['all_3d']:>7.2f}"
-        rel += f"{r['all_3d'] / p['all_3d']:>10.2f}" if p else f"{'-':>10}"
+        rel += f"{r['all_3d_paired']:>10.2f}" if paired else f"{'-':>10}"
+        lo, hi = r.get("all_3d_range", (0.0, 0.0))
+        rel += f"{f'{lo:.2f}-{hi:.2f}':>12}" if paired else f"{'-':>12}"
         print(
             f"{name:<14}{method:<10}{r['frames']:>7d}{r['points']:>9d}{r['read']:>8.2f}{r['project']:>8.2f}"
             f"{r['align']:>7.2f}{r['superpoints']:>8.2f}{r['merge']:>7.2f}{r['lift']:>7.2f}{r['ratio']:>8.2f}"
