@@ -233,11 +233,15 @@ def scene_superpoints(
     scene: Scene, points: np.ndarray, config: SuperpointConfig
 ) -> np.ndarray | None:
     """The scene's superpoints: its own ScanNet ``segs.json`` when it ships one for this
-    cloud, else built (and cached) from the cloud; None when switched off."""
+    cloud, else ScanNet's segmentation of its mesh, else the point graph (both cached);
+    None when switched off."""
     if not config.enabled:
         return None
     given = read_segs_json(scene.root, scene.name, scene.n_points) if config.use_segs_json else None
-    return given if given is not None else cached_superpoints(points, scene.colors, config)
+    if given is not None:
+        return given
+    faces = scene.faces if scene.faces is not None and scene.faces.size else None
+    return cached_superpoints(points, scene.colors, config, faces=faces)
 
 
 def _scene_grids(

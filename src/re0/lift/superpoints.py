@@ -93,6 +93,21 @@ class SuperpointConfig:
     ``segIndices``, as ScanNet ships with every scan) instead of building the graph, when
     the file is there and has one entry per point of the cloud being segmented."""
 
+    mesh_segments: bool = True
+    """On a mesh without its ``segs.json`` (a cloud read with its triangles, as ScanNet's
+    ``*_vh_clean_2.ply``), make that segmentation from the triangles as ScanNet's
+    Segmentator does (``re0.lift.mesh_segments``) instead of building the point graph.
+    ScanNet's annotations are unions of those segments, so they never straddle two
+    annotated objects: on scene0470_00 (CLI default) AP with ground-truth masks 0.927 ->
+    1.000, noisy masks 0.820 -> 0.929, ``sam`` 0.463 -> 0.579 (docs/quality.md)."""
+
+    mesh_k: float = 0.01
+    """Felzenszwalb's scale for ``mesh_segments`` (ScanNet's ``kThresh``; larger values
+    give larger segments)."""
+
+    mesh_min_vertices: int = 20
+    """Mesh segments with fewer vertices join a neighbour (ScanNet's ``segMinVerts``)."""
+
     cache: bool = True
     """Keep each cloud's superpoints on disk (``$RE0_CACHE_DIR/superpoints``, keyed by the
     cloud's bytes and the graph settings), so a rerun of a scene does not rebuild them;
@@ -265,27 +280,57 @@ def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointCon
     return h.hexdigest()
 
 
+def mesh_key(points: np.ndarray, faces: np.ndarray, config: SuperpointConfig) -> str:
+    """Content hash of a mesh and the settings of its segmentation."""
+    h = hashlib.sha256()
+    for arr in (np.asarray(points, np.float32), np.asarray(faces, np.int64)):
+        h.update(str(arr.shape).encode())
+        h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(repr(("mesh", _MESH_VERSION, config.mesh_k, config.mesh_min_vertices)).encode())
+    return h.hexdigest()
+
+
+# Bump when the mesh segmentation changes, so old cache entries are not reused.
+_MESH_VERSION = 1
+
+
 def cached_superpoints(
     points: np.ndarray,
     colors: np.ndarray,
     config: SuperpointConfig,
     cache_dir: Path | str | None = None,
+    faces: np.ndarray | None = None,
 ) -> np.ndarray:
-    """:func:`superpoints`, read from / written to the on-disk cache when ``config.cache``.
+    """:func:`superpoints` (or, for a mesh's ``faces`` with ``config.mesh_segments``,
+    :func:`re0.lift.mesh_segments.mesh_segments`), read from / written to the on-disk
+    cache when ``config.cache``.
 
     Entries are ``.npy`` files written atomically; one that does not load, or whose length
     is not the cloud's, is rebuilt and overwritten (never trusted).
     """
+    if faces is not None and config.mesh_segments:
+        from re0.lift.mesh_segments import mesh_segments
+
+        def build() -> np.ndarray:
+            return mesh_segments(points, faces, config.mesh_k, config.mesh_min_vertices)
+
+        key = mesh_key(points, faces, config) if config.cache else ""
+    else:
+
+        def build() -> np.ndarray:
+            return superpoints(points, colors, config)
+
+        key = superpoint_key(points, colors, config) if config.cache else ""
     if not config.cache:
-        return superpoints(points, colors, config)
+        return build()
     from re0.masks.cache import default_cache_dir
 
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir() / "superpoints"
-    path = folder / f"{superpoint_key(points, colors, config)}.npy"
+    path = folder / f"{key}.npy"
     seg = load_npy(path, (points.shape[0],))
     if seg is not None and seg.dtype == np.int64:
         return seg
-    seg = superpoints(points, colors, config)
+    seg = build()
     save_npy(path, seg)
     return seg
 

@@ -1,8 +1,9 @@
-"""Point-cloud PLY input and output (vertices only).
+"""PLY input and output.
 
-Reading keeps only the vertex positions and, when present, the ``red``/``green``/``blue``
-properties; faces and other properties of a mesh are ignored, so ScanNet's
-``*_vh_clean_2.ply`` meshes read as their vertex clouds. Writing is atomic: the file
+Reading keeps the vertex positions and, when present, the ``red``/``green``/``blue``
+properties, so ScanNet's ``*_vh_clean_2.ply`` meshes read as their vertex clouds;
+:func:`read_mesh` also returns a mesh's triangles (for its over-segmentation,
+``re0.lift.mesh_segments``). Other properties are ignored. Writing is atomic: the file
 appears complete or not at all.
 """
 
@@ -11,6 +12,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from plyfile import PlyData, PlyElement
@@ -23,6 +25,76 @@ DEFAULT_GREY = 128
 _VERTEX_DTYPE = np.dtype(
     [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
 )
+
+
+class Mesh(NamedTuple):
+    """A PLY file's vertices, their colours and its triangles (None for a point cloud)."""
+
+    points: np.ndarray
+    """(N, 3) float32 vertex positions."""
+    colors: np.ndarray
+    """(N, 3) uint8 vertex colours (128 grey without colour properties)."""
+    faces: np.ndarray | None
+    """(F, 3) int64 vertex indices of the triangles; None when the file has no faces (or
+    its faces are not all triangles)."""
+
+
+#: Names that PLY writers give a face's vertex list.
+_FACE_LISTS = ("vertex_indices", "vertex_index")
+
+
+def _read(path: Path) -> PlyData:
+    """Parse a PLY; face lists as fixed triples when they are (plyfile then reads them as one
+    array instead of one Python object per face: 0.003 against 0.3 s for scene0470_00's
+    127k faces), else as plyfile reads any list."""
+    try:
+        return PlyData.read(str(path), known_list_len={"face": dict.fromkeys(_FACE_LISTS, 3)})
+    except FileNotFoundError:
+        raise
+    except Exception:
+        # Not triangles (or not a PLY at all): read it the general way, which reports.
+        return PlyData.read(str(path))
+
+
+def read_mesh(path: Path | str) -> Mesh:
+    """Read the vertices and, when there are any, the triangles of a PLY file (binary or
+    ASCII).
+
+    Raises
+    ------
+    SceneError
+        One line naming the file when it is missing, not a PLY, has no (or zero)
+        vertices, lacks x/y/z, holds non-finite coordinates, or has faces that index
+        past its vertices.
+    """
+    path = Path(path)
+    try:
+        ply = _read(path)
+    except FileNotFoundError as err:
+        raise SceneError(f"{path}: missing") from err
+    except Exception as err:  # plyfile raises several unrelated types on bad input
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise SceneError(f"{path}: not a readable PLY file ({msg})") from err
+    points, colors = _vertices(path, ply)
+    return Mesh(points, colors, _faces(path, ply, len(points)))
+
+
+def _faces(path: Path, ply: PlyData, n_points: int) -> np.ndarray | None:
+    if "face" not in ply or ply["face"].count == 0:
+        return None
+    data = ply["face"].data
+    name = next((k for k in _FACE_LISTS if k in (data.dtype.names or ())), None)
+    if name is None:
+        return None
+    lists = data[name]
+    if lists.dtype == object:  # read the general way: triangles only, else no faces
+        if not all(len(f) == 3 for f in lists):
+            return None
+        lists = np.stack(lists) if len(lists) else np.zeros((0, 3))
+    faces = np.asarray(lists, np.int64).reshape(-1, 3)
+    if faces.size and (faces.min() < 0 or faces.max() >= n_points):
+        raise SceneError(f"{path}: faces index vertices outside 0..{n_points - 1}")
+    return faces
 
 
 def read_ply(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
@@ -44,17 +116,13 @@ def read_ply(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
     Raises
     ------
     SceneError
-        One line naming the file when it is missing, not a PLY, has no (or zero)
-        vertices, lacks x/y/z, or holds non-finite coordinates.
+        As :func:`read_mesh`.
     """
-    path = Path(path)
-    try:
-        ply = PlyData.read(str(path))
-    except FileNotFoundError as err:
-        raise SceneError(f"{path}: missing") from err
-    except Exception as err:  # plyfile raises several unrelated types on bad input
-        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise SceneError(f"{path}: not a readable PLY file ({msg})") from err
+    mesh = read_mesh(path)
+    return mesh.points, mesh.colors
+
+
+def _vertices(path: Path, ply: PlyData) -> tuple[np.ndarray, np.ndarray]:
     if "vertex" not in ply:
         raise SceneError(f"{path}: no vertex element")
     data = ply["vertex"].data

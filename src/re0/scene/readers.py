@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from re0.scene.fuse import FuseConfig, fuse_point_cloud
-from re0.scene.ply import read_ply, write_ply
+from re0.scene.ply import read_mesh, write_ply
 from re0.scene.scannet import (
     ReadConfig,
     depth_to_metres,
@@ -798,7 +798,7 @@ def read_scene(
         else:
             cloud_path = point_cloud_or_none(root, root.name, None)
         if cloud_path is not None and cloud:
-            scene.points, scene.colors = read_ply(cloud_path)
+            scene.points, scene.colors, scene.faces = read_mesh(cloud_path)
     fused = cloud_path is None and cloud
     if fused:
         scene.points, scene.colors = fuse_point_cloud(scene.frames(), fuse)

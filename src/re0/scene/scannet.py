@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from re0.scene.ply import read_ply
+from re0.scene.ply import read_mesh
 from re0.scene.types import Frame, Intrinsics, Scene, SceneError
 
 
@@ -464,10 +464,11 @@ def read_scannet(
         if allow_missing_cloud
         else find_point_cloud(root, name, cfg.ply)
     )
+    faces = None
     if cloud is None:
         points, pcolors = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
     else:
-        points, pcolors = read_ply(cloud)
+        points, pcolors, faces = read_mesh(cloud)
 
     def load(fid: int) -> Frame:
         color = load_color(colors[fid], color_k, proc_k)
@@ -490,6 +491,7 @@ def read_scannet(
         frame_ids=kept,
         load_frame=load,
         skipped=skipped,
+        faces=faces,
     )
 
 

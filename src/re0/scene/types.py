@@ -114,6 +114,10 @@ class Scene:
         Reads one frame by id; frames are never all held in memory.
     skipped : dict
         Frame id -> reason, for frames dropped while listing (non-finite pose...).
+    faces : (F, 3) int64 or None
+        The triangles when the cloud is a mesh's vertices (ScanNet's
+        ``*_vh_clean_2.ply``): its superpoints are then ScanNet's own segmentation
+        (``re0.lift.mesh_segments``). None for a point cloud.
     """
 
     name: str
@@ -123,6 +127,7 @@ class Scene:
     frame_ids: list[int]
     load_frame: Callable[[int], Frame]
     skipped: dict[int, str] = field(default_factory=dict)
+    faces: np.ndarray | None = None
 
     @property
     def n_points(self) -> int:
