@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Edges converted to Python lists at a time in the segmentation loop.
+_CHUNK = 1 << 18
+
 
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(N, 3) float32: per vertex, the mean of the unit normals of its faces (zero for a
@@ -114,22 +117,27 @@ def _felzenszwalb(
             x = parent[x]
         return x
 
-    ea, eb, ew = a.tolist(), b.tolist(), w.tolist()
-    for x, y, wt in zip(ea, eb, ew, strict=True):
-        x, y = find(x), find(y)
-        if x != y and wt <= limit[x] and wt <= limit[y]:
-            if size[x] < size[y]:
-                x, y = y, x
-            parent[y] = x
-            size[x] += size[y]
-            limit[x] = wt + k / size[x]
-    for x, y in zip(ea, eb, strict=True):
-        x, y = find(x), find(y)
-        if x != y and (size[x] < min_vertices or size[y] < min_vertices):
-            if size[x] < size[y]:
-                x, y = y, x
-            parent[y] = x
-            size[x] += size[y]
+    # Edges as lists a chunk at a time: a Python int costs 28 bytes, so a whole large
+    # mesh's edges at once would hold hundreds of MB.
+    for lo in range(0, len(a), _CHUNK):
+        hi = lo + _CHUNK
+        for x, y, wt in zip(a[lo:hi].tolist(), b[lo:hi].tolist(), w[lo:hi].tolist(), strict=True):
+            x, y = find(x), find(y)
+            if x != y and wt <= limit[x] and wt <= limit[y]:
+                if size[x] < size[y]:
+                    x, y = y, x
+                parent[y] = x
+                size[x] += size[y]
+                limit[x] = wt + k / size[x]
+    for lo in range(0, len(a), _CHUNK):
+        hi = lo + _CHUNK
+        for x, y in zip(a[lo:hi].tolist(), b[lo:hi].tolist(), strict=True):
+            x, y = find(x), find(y)
+            if x != y and (size[x] < min_vertices or size[y] < min_vertices):
+                if size[x] < size[y]:
+                    x, y = y, x
+                parent[y] = x
+                size[x] += size[y]
     # Every vertex to its root by pointer jumping (a few whole-array passes).
     root = np.asarray(parent, np.int64)
     while True:
