@@ -144,15 +144,19 @@ def test_pipeline_takes_mesh_segments_unless_segs_json_or_switched_off(tmp_path:
 
     cfg = SuperpointConfig(cache=False)
     want = mesh_segments(pts, faces)
-    assert np.array_equal(scene_superpoints(scene(faces), pts, cfg), want)
+    assert np.array_equal(scene_superpoints(scene(faces), pts, cfg)[0], want)
+    assert scene_superpoints(scene(faces), pts, cfg)[1] == "mesh segments"
     off = SuperpointConfig(cache=False, mesh_segments=False)
-    graph = scene_superpoints(scene(faces), pts, off)
-    assert np.array_equal(graph, scene_superpoints(scene(None), pts, cfg))
+    graph, source = scene_superpoints(scene(faces), pts, off)
+    assert source == "point graph"
+    assert np.array_equal(graph, scene_superpoints(scene(None), pts, cfg)[0])
     assert not np.array_equal(graph, want)
     (tmp_path / "s_vh_clean_2.0.010000.segs.json").write_text(
         json.dumps({"segIndices": [5] * len(pts)})
     )
-    assert (scene_superpoints(scene(faces), pts, cfg) == 0).all()
+    given, source = scene_superpoints(scene(faces), pts, cfg)
+    assert source == "segs.json" and given is not None and (given == 0).all()
+    assert scene_superpoints(scene(faces), pts, SuperpointConfig(enabled=False)) == (None, "off")
 
 
 def test_mesh_segments_are_cached_by_mesh(tmp_path: Path) -> None:

@@ -84,6 +84,8 @@ def test_cli_segment_writes_all_outputs(tmp_path: Path, capsys: pytest.CaptureFi
     summary = json.loads((out / "summary.json").read_text())
     assert {"read", "masks", "project", "align", "merge"} <= set(summary["seconds"])
     assert summary["config"]["merge"]["k_proj"] == 0.4
+    # plane_scene writes a point cloud (no triangles, no segs.json): the point graph.
+    assert summary["superpoints"] == "point graph" and summary["counts"]["superpoints"] > 0
     assert (out / "p_instances.ply").stat().st_size > 0
     from PIL import Image
 

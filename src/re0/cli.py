@@ -434,6 +434,7 @@ def run_segment(
         "point_cloud": str(scene.cloud_path) if scene.cloud_path else "fused from depth",
         "masks": spec,
         "counts": result.counts,
+        "superpoints": result.superpoints,
         "seconds": seconds,
         "config": cfg.to_dict(),
         "skipped_frames": {str(k): v for k, v in scene.skipped.items()},

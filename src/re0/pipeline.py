@@ -164,6 +164,8 @@ class SegmentResult:
     unions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int32))
     union_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
     union_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    superpoints: str = "off"
+    """Where the superpoints came from: one of :data:`SUPERPOINT_SOURCES`."""
 
     @property
     def n_instances(self) -> int:
@@ -229,19 +231,25 @@ def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame
         yield from zip(batch, _predict(provider, batch), strict=True)
 
 
+#: Where a scene's superpoints came from (``SegmentResult.superpoints``).
+SUPERPOINT_SOURCES = ("off", "segs.json", "mesh segments", "point graph")
+
+
 def scene_superpoints(
     scene: Scene, points: np.ndarray, config: SuperpointConfig
-) -> np.ndarray | None:
-    """The scene's superpoints: its own ScanNet ``segs.json`` when it ships one for this
+) -> tuple[np.ndarray | None, str]:
+    """The scene's superpoints and where they came from (one of
+    :data:`SUPERPOINT_SOURCES`): its own ScanNet ``segs.json`` when it ships one for this
     cloud, else ScanNet's segmentation of its mesh, else the point graph (both cached);
     None when switched off."""
     if not config.enabled:
-        return None
+        return None, "off"
     given = read_segs_json(scene.root, scene.name, scene.n_points) if config.use_segs_json else None
     if given is not None:
-        return given
+        return given, "segs.json"
     faces = scene.faces if scene.faces is not None and scene.faces.size else None
-    return cached_superpoints(points, scene.colors, config, faces=faces)
+    source = "mesh segments" if faces is not None and config.mesh_segments else "point graph"
+    return cached_superpoints(points, scene.colors, config, faces=faces), source
 
 
 def _scene_grids(
@@ -405,7 +413,7 @@ def segment(
         grids = pool.submit(_scene_grids, points, cfg)
         next_id = _frame_loop(scene, provider, points, cfg, votes, observations, seconds, bar)
         t0 = time.perf_counter()
-        segments = pending.result()
+        segments, superpoint_source = pending.result()
         seconds["superpoints"] += time.perf_counter() - t0
         fill_cells, contact_cells = grids.result()
     bar.close()
@@ -480,6 +488,9 @@ def segment(
         "points_unassigned": int((point_instance == 0).sum()),
         "vote_entries": votes.n_entries,
         "unions": int(unions.shape[0]),
+        # Superpoints of two points or more (0 when off, or when the cloud was too
+        # rough for the graph and every point is its own).
+        "superpoints": 0 if segments is None else int((np.bincount(segments) > 1).sum()),
     }
     return SegmentResult(
         point_instance=point_instance,
@@ -491,4 +502,5 @@ def segment(
         unions=unions,
         union_scores=union_scores,
         union_weights=union_weights,
+        superpoints=superpoint_source,
     )
