@@ -51,8 +51,9 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def edge_weights(
     points: np.ndarray, faces: np.ndarray, normals: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The Segmentator's graph: the three sides of every face (a-b, a-c, c-b, shared
-    sides once per face) and their weights. Returns (a, b, w) as int64, int64, float32."""
+    """The Segmentator's graph: the three sides of every face (a-b, a-c, c-b; a side two
+    faces share appears once for each) and their weights. Returns (a, b, w) as int64,
+    int64, float32."""
     f = np.asarray(faces, np.int64)
     a = np.concatenate([f[:, 0], f[:, 0], f[:, 2]])
     b = np.concatenate([f[:, 1], f[:, 2], f[:, 1]])
