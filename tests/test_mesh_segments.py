@@ -170,3 +170,13 @@ def test_mesh_segments_are_cached_by_mesh(tmp_path: Path) -> None:
     assert entry.is_file() and np.array_equal(np.load(entry), seg)
     assert mesh_key(pts, faces[::-1], cfg) != entry.stem
     assert mesh_key(pts, faces, SuperpointConfig(mesh_k=0.05)) != entry.stem
+
+
+def test_cli_switch_turns_mesh_segments_off() -> None:
+    from re0.cli import build_parser, segment_config
+
+    on = segment_config(build_parser().parse_args(["segment", "s", "--out", "o"]))
+    off = segment_config(
+        build_parser().parse_args(["segment", "s", "--out", "o", "--no-mesh-segments"])
+    )
+    assert on.superpoints.mesh_segments and not off.superpoints.mesh_segments

@@ -191,12 +191,19 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
                "split_corners")  # fmt: skip
     re0_switch(g, "--no-superpoints", "no superpoint smoothing", SuperpointConfig)
     g.add_argument(
+        "--no-mesh-segments",
+        action="store_true",
+        help="superpoints of a mesh from the point graph too. Default: "
+        + doc(SuperpointConfig, "mesh_segments", "on"),
+    )
+    g.add_argument(
         "--keep-votes",
         type=int,
         default=SuperpointConfig.keep_votes,
         metavar="N",
         help=doc(SuperpointConfig, "keep_votes")
-        + " Worth it with good masks and dense frames (docs/quality.md).",
+        + " Worth it on a point cloud with good masks and dense frames; on a mesh it"
+        " costs (docs/quality.md).",
     )
     re0_switch(g, "--no-planes", "no planar-instance cleanup", PlaneConfig)
     re0_switch(g, "--no-unions", "no union proposals in the submission", UnionConfig)
@@ -286,6 +293,7 @@ def segment_config(args: argparse.Namespace) -> Any:
         enabled=not args.no_superpoints,
         cache=not getattr(args, "no_cache", False),
         keep_votes=getattr(args, "keep_votes", 0),
+        mesh_segments=not getattr(args, "no_mesh_segments", False),
     )
     # getattr: namespaces built by older batch fingerprints or by hand lack these.
     cfg.embedder = getattr(args, "embedder", None) or cfg.embedder

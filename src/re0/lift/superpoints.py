@@ -95,7 +95,7 @@ class SuperpointConfig:
 
     mesh_segments: bool = True
     """On a mesh without its ``segs.json`` (a cloud read with its triangles, as ScanNet's
-    ``*_vh_clean_2.ply``), make that segmentation from the triangles as ScanNet's
+    ``*_vh_clean_2.ply``), compute ScanNet's segmentation from the triangles as its
     Segmentator does (``re0.lift.mesh_segments``) instead of building the point graph.
     ScanNet's annotations are unions of those segments, so they never straddle two
     annotated objects: on scene0470_00 (CLI default) AP with ground-truth masks 0.927 ->
