@@ -42,9 +42,8 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     n = len(p)
     corners = f.ravel()  # vertex of each face corner, faces in order
     count = np.bincount(corners, minlength=n).astype(np.float32)
-    sums = np.stack(
-        [np.bincount(corners, np.repeat(fn[:, i], 3), minlength=n) for i in range(3)], axis=1
-    )
+    per_corner = np.repeat(fn, 3, axis=0)  # each face's normal at its three corners
+    sums = np.stack([np.bincount(corners, per_corner[:, i], minlength=n) for i in range(3)], 1)
     return (sums / np.maximum(count, 1.0)[:, None]).astype(np.float32)
 
 

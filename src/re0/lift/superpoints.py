@@ -260,12 +260,18 @@ def smooth_labels(
     return out
 
 
-def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig) -> str:
-    """Content hash of a cloud and the settings that shape its graph (not the smoothing)."""
+def _content_hash(*arrays: np.ndarray) -> Any:
+    """A sha256 fed with each array's shape and bytes (cache keys of clouds and meshes)."""
     h = hashlib.sha256()
-    for arr in (np.asarray(points, np.float32), np.asarray(colors, np.uint8)):
+    for arr in arrays:
         h.update(str(arr.shape).encode())
         h.update(np.ascontiguousarray(arr).tobytes())
+    return h
+
+
+def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointConfig) -> str:
+    """Content hash of a cloud and the settings that shape its graph (not the smoothing)."""
+    h = _content_hash(np.asarray(points, np.float32), np.asarray(colors, np.uint8))
     c = config
     graph: tuple[float, ...] = (
         c.k,
@@ -282,10 +288,7 @@ def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointCon
 
 def mesh_key(points: np.ndarray, faces: np.ndarray, config: SuperpointConfig) -> str:
     """Content hash of a mesh and the settings of its segmentation."""
-    h = hashlib.sha256()
-    for arr in (np.asarray(points, np.float32), np.asarray(faces, np.int64)):
-        h.update(str(arr.shape).encode())
-        h.update(np.ascontiguousarray(arr).tobytes())
+    h = _content_hash(np.asarray(points, np.float32), np.asarray(faces, np.int64))
     h.update(repr(("mesh", _MESH_VERSION, config.mesh_k, config.mesh_min_vertices)).encode())
     return h.hexdigest()
 
@@ -308,23 +311,23 @@ def cached_superpoints(
     Entries are ``.npy`` files written atomically; one that does not load, or whose length
     is not the cloud's, is rebuilt and overwritten (never trusted).
     """
-    if faces is not None and config.mesh_segments:
-        from re0.lift.mesh_segments import mesh_segments
+    mesh = faces if config.mesh_segments else None
 
-        def build() -> np.ndarray:
-            return mesh_segments(points, faces, config.mesh_k, config.mesh_min_vertices)
+    def build() -> np.ndarray:
+        if mesh is not None:
+            from re0.lift.mesh_segments import mesh_segments
 
-        key = mesh_key(points, faces, config) if config.cache else ""
-    else:
+            return mesh_segments(points, mesh, config.mesh_k, config.mesh_min_vertices)
+        return superpoints(points, colors, config)
 
-        def build() -> np.ndarray:
-            return superpoints(points, colors, config)
-
-        key = superpoint_key(points, colors, config) if config.cache else ""
     if not config.cache:
         return build()
     from re0.masks.cache import default_cache_dir
 
+    if mesh is not None:
+        key = mesh_key(points, mesh, config)
+    else:
+        key = superpoint_key(points, colors, config)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir() / "superpoints"
     path = folder / f"{key}.npy"
     seg = load_npy(path, (points.shape[0],))

@@ -82,6 +82,12 @@ class UnionConfig:
     0.547 -> 0.587, AP50 0.849 -> 0.887; without it 0.558 (docs/quality.md, "Scores").
     0 = off."""
 
+    @property
+    def needs_pairs(self) -> bool:
+        """Whether any use of the touching pairs is on: the proposals themselves, or a
+        rescoring of the instances by them."""
+        return self.enabled or self.neighbour_penalty > 0 or self.part_penalty > 0
+
 
 def touching_pairs(
     points: np.ndarray, point_instance: np.ndarray, voxel: float, grid: PointGrid | None = None
@@ -141,9 +147,7 @@ def contact_grid(points: np.ndarray, config: UnionConfig) -> PointGrid | None:
     """The cloud's contact cells for :func:`touching_pairs` (None when no stage needs
     them). They depend on the cloud alone, so the pipeline builds them beside the frame
     loop."""
-    if not config.enabled and config.neighbour_penalty <= 0 and config.part_penalty <= 0:
-        return None
-    return point_grid(points, config.voxel)
+    return point_grid(points, config.voxel) if config.needs_pairs else None
 
 
 def instance_moments(
@@ -236,7 +240,7 @@ def union_proposals(
     cfg = config or UnionConfig()
     scores = np.asarray(scores, np.float64)
     empty = np.zeros((0, 2), np.int32), np.zeros(0), np.zeros(0), scores
-    if not cfg.enabled and cfg.neighbour_penalty <= 0 and cfg.part_penalty <= 0:
+    if not cfg.needs_pairs:
         return empty
     pairs, cells = touching_pairs(points, point_instance, cfg.voxel, grid)
     pairs = pairs[cells >= cfg.min_contact]

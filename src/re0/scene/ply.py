@@ -90,7 +90,7 @@ def _faces(path: Path, ply: PlyData, n_points: int) -> np.ndarray | None:
     if lists.dtype == object:  # read the general way: triangles only, else no faces
         if not all(len(f) == 3 for f in lists):
             return None
-        lists = np.stack(lists) if len(lists) else np.zeros((0, 3))
+        lists = np.stack(lists)
     faces = np.asarray(lists, np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= n_points):
         raise SceneError(f"{path}: faces index vertices outside 0..{n_points - 1}")
