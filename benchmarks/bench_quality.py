@@ -6,8 +6,10 @@
         [--key-motion 0.1,8] [--pose-noise 1.0,0.02]
 
 Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
-system temp folder) and ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
-views and approximate ground truth). Every scene runs each variant on the same masks:
+system temp folder), ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
+views and approximate ground truth), and either as a mesh-free scan (``fused-synthS``,
+``fused-scene0470_00``: noisy poses and depth, the cloud fused from the frames, ground
+truth by nearest point; :func:`fused_scene`). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-graph`` (a mesh's superpoints from the point graph instead
 of ScanNet's mesh segmentation), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
@@ -40,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -47,12 +50,16 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 WORK = Path(tempfile.gettempdir()) / "re0_bench"
 
 
 def scene_dir(name: str) -> Path | None:
+    if name.startswith("fused-"):
+        return fused_scene(name[len("fused-") :])
     if name.startswith("synth"):
         from re0.scene.synth import SynthConfig, write_scene
 
@@ -63,6 +70,73 @@ def scene_dir(name: str) -> Path | None:
         return d
     d = SHARED / name
     return d if d.is_dir() else None
+
+
+#: The fused scans' sensor: per-frame pose error (degrees, metres per axis) and depth
+#: noise (standard deviation ``FUSED_DEPTH_NOISE x depth^2``, metres).
+FUSED_POSE_NOISE = (0.15, 0.003)
+FUSED_DEPTH_NOISE = 0.001
+
+
+def fused_scene(base: str) -> Path | None:
+    """``fused-BASE``: the scan BASE (``synthS`` or a ../shared/data scene with ground
+    truth) as a mesh-free capture gives it, written once under the temp folder.
+
+    Every frame's pose gets a random rigid error (``FUSED_POSE_NOISE``) and its depth
+    Gaussian noise growing with the square of the depth (``FUSED_DEPTH_NOISE``), both drawn
+    from the frame id; the point cloud is fused from all frames at re0's defaults (2 cm
+    voxels, ``re0.scene.fuse``) with those poses, as ``re0 segment`` fuses a scan without
+    one; each fused point takes the ground truth of BASE's nearest point within 3 cm
+    (else unannotated). On scene0470_00 the fused surfaces come out about as thick as
+    scene0378_00's real fused cloud: 2.9 % of the points pass the superpoint graph's
+    flatness test, against 2.5 % there (66 % on the mesh).
+    """
+    from PIL import Image
+    from scipy.spatial import cKDTree
+
+    from re0.evaluate.scannet import read_gt
+    from re0.lift.registration import random_motion
+    from re0.scene.ply import read_ply, write_ply
+    from re0.scene.readers import read_scene
+    from re0.scene.scannet import ReadConfig, find_point_cloud
+
+    src = scene_dir(base)
+    if src is None:
+        return None
+    name = f"fused_{base}"
+    d = WORK / name
+    if (d / "gt" / f"{name}.txt").is_file():
+        return d
+    # Built in a side folder and renamed into place: an interrupted build is redone.
+    tmp = WORK / f".{name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    for sub in ("pose", "depth", "gt"):
+        (tmp / sub).mkdir(parents=True)
+    for sub in ("color", "intrinsic", "gt_masks"):
+        (tmp / sub).symlink_to((src / sub).resolve())
+    deg, metres = FUSED_POSE_NOISE
+    for pose_file in sorted((src / "pose").glob("*.txt")):
+        fid = int(pose_file.stem)
+        rng = np.random.default_rng([11, fid])
+        motion = random_motion(rng, deg, metres)  # then the depth noise from the same draws
+        np.savetxt(tmp / "pose" / f"{fid}.txt", np.loadtxt(pose_file) @ motion)
+        depth = np.asarray(Image.open(src / "depth" / f"{fid}.png"), np.float64) / 1000.0
+        noisy = depth + rng.normal(size=depth.shape) * FUSED_DEPTH_NOISE * depth**2
+        mm = np.where(depth > 0, np.clip(np.round(noisy * 1000.0), 1, 65535), 0)
+        Image.fromarray(mm.astype(np.uint16)).save(tmp / "depth" / f"{fid}.png")
+    scan = read_scene(tmp, ReadConfig(frame_step=1, min_frames=0))
+    src_points, _ = read_ply(find_point_cloud(src, src.name))
+    gt = read_gt(src / "gt" / f"{src.name}.txt")
+    dist, near = cKDTree(src_points).query(scan.points, k=1, workers=-1)
+    fused_gt = np.where(dist <= 0.03, gt[near], 0)
+    write_ply(tmp / f"{name}_vh_clean_2.ply", scan.points, scan.colors)
+    np.savetxt(tmp / "gt" / f"{name}.txt", fused_gt, fmt="%d")
+    shutil.copy(src / "gt" / "objects.json", tmp / "gt" / "objects.json")
+    if d.exists():
+        shutil.rmtree(d)
+    tmp.rename(d)
+    return d
 
 
 def parse_sets(items: list[str]) -> dict[str, object]:

@@ -189,13 +189,21 @@ def perturb_poses(scene: Scene, degrees: float, metres: float, draw: int = 0) ->
 
     def load_perturbed(fid: int) -> Frame:
         frame = load(fid)
-        rng = np.random.default_rng([draw, fid])
-        axis = rng.normal(size=3)
-        angle = np.deg2rad(rng.normal() * degrees)
-        xi = np.concatenate([axis / np.linalg.norm(axis) * angle, rng.normal(size=3) * metres])
-        return dataclasses.replace(frame, pose=frame.pose @ rigid_motion(xi))
+        motion = random_motion(np.random.default_rng([draw, fid]), degrees, metres)
+        return dataclasses.replace(frame, pose=frame.pose @ motion)
 
     return dataclasses.replace(scene, load_frame=load_perturbed)
+
+
+def random_motion(rng: np.random.Generator, degrees: float, metres: float) -> np.ndarray:
+    """(4, 4) rigid motion: a rotation about a random axis by an angle of standard
+    deviation ``degrees`` and a translation of standard deviation ``metres`` per axis
+    (draws axis, angle, translation from ``rng``, in that order)."""
+    axis = rng.normal(size=3)
+    angle = np.deg2rad(rng.normal() * degrees)
+    return rigid_motion(
+        np.concatenate([axis / np.linalg.norm(axis) * angle, rng.normal(size=3) * metres])
+    )
 
 
 def check_poses(scene: Scene, config: RegistrationConfig) -> tuple[float, float, int] | None:
