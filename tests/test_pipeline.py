@@ -203,11 +203,12 @@ def test_point_cloud_with_nans_or_no_points(tmp_path: Path) -> None:
     root = plane_scene(tmp_path / "p", frames=2)
     ply = root / "p_vh_clean_2.ply"
     write_ply(ply, np.array([[0, 0, np.nan]], np.float32), np.zeros((1, 3), np.uint8))
+    exact = ReadConfig(frame_step=1, min_frames=0)  # two frames: no step warning
     with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
-        read_scannet(root)
+        read_scannet(root, exact)
     write_ply(ply, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
     with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
-        read_scannet(root)
+        read_scannet(root, exact)
 
 
 def test_no_instance_left_writes_empty_outputs(tmp_path: Path) -> None:
