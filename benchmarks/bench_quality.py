@@ -12,7 +12,8 @@ views and approximate ground truth), and either as a mesh-free scan (``fused-syn
 truth by nearest point; :func:`fused_scene`). Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-graph`` (a mesh's superpoints from the point graph instead
-of ScanNet's mesh segmentation), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
+of ScanNet's mesh segmentation), ``re0-nofused`` (no TSDF superpoints on a cloud too
+rough for the graph), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
 (no corner split), ``re0-offplane`` (with the per-frame off-plane split, off by
 default), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
 planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-parts``
@@ -162,6 +163,7 @@ VARIANTS = {
     "re0": ("re0", {}),
     "re0-nosp": ("re0", {"superpoints.enabled": False}),
     "re0-graph": ("re0", {"superpoints.mesh_segments": False}),
+    "re0-nofused": ("re0", {"superpoints.fused_segments": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
     "re0-poses": ("re0", {"registration.enabled": True}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),

@@ -180,3 +180,21 @@ def test_cli_switch_turns_mesh_segments_off() -> None:
         build_parser().parse_args(["segment", "s", "--out", "o", "--no-mesh-segments"])
     )
     assert on.superpoints.mesh_segments and not off.superpoints.mesh_segments
+
+
+def test_a_colour_edge_cuts_a_flat_mesh_only_when_asked() -> None:
+    """A flat grid, left half dark, right half light: one plane, so the normals keep it
+    one segment; with colours and a colour limit (re0's TSDF meshes) it is two."""
+    n = 30
+    yy, xx = np.mgrid[0:n, 0:n]
+    pts = np.stack([xx.ravel() * 0.02, yy.ravel() * 0.02, np.zeros(n * n)], 1).astype(np.float32)
+    idx = (yy * n + xx)[:-1, :-1].ravel()
+    faces = np.concatenate(
+        [np.stack([idx, idx + 1, idx + n], 1), np.stack([idx + 1, idx + n + 1, idx + n], 1)]
+    )
+    cols = np.where((xx.ravel() < n // 2)[:, None], 30, 220).astype(np.uint8).repeat(3, 1)
+    assert np.unique(mesh_segments(pts, faces)).size == 1
+    seg = mesh_segments(pts, faces, colors=cols, max_color_diff=0.15)
+    assert np.unique(seg).size == 2
+    left = xx.ravel() < n // 2
+    assert np.unique(seg[left]).size == 1 and np.unique(seg[~left]).size == 1

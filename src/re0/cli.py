@@ -197,6 +197,12 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         + doc(SuperpointConfig, "mesh_segments", "on"),
     )
     g.add_argument(
+        "--no-fused-segments",
+        action="store_true",
+        help="no superpoints on a cloud too rough for the point graph. Default: "
+        + doc(SuperpointConfig, "fused_segments", "on"),
+    )
+    g.add_argument(
         "--keep-votes",
         type=int,
         default=SuperpointConfig.keep_votes,
@@ -294,6 +300,7 @@ def segment_config(args: argparse.Namespace) -> Any:
         cache=not getattr(args, "no_cache", False),
         keep_votes=getattr(args, "keep_votes", 0),
         mesh_segments=not getattr(args, "no_mesh_segments", False),
+        fused_segments=not getattr(args, "no_fused_segments", False),
     )
     # getattr: namespaces built by older batch fingerprints or by hand lack these.
     cfg.embedder = getattr(args, "embedder", None) or cfg.embedder

@@ -6,6 +6,7 @@ point indices, their mask ids and pixels) behind for the merge module.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -39,6 +40,7 @@ from re0.lift.projection import ProjectionConfig, project
 from re0.lift.registration import RegistrationConfig, refine_pose
 from re0.lift.superpoints import (
     SuperpointConfig,
+    cached_fused_segments,
     cached_superpoints,
     read_segs_json,
     smooth_labels,
@@ -232,7 +234,7 @@ def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame
 
 
 #: Where a scene's superpoints came from (``SegmentResult.superpoints``).
-SUPERPOINT_SOURCES = ("off", "segs.json", "mesh segments", "point graph")
+SUPERPOINT_SOURCES = ("off", "segs.json", "mesh segments", "point graph", "tsdf segments")
 
 
 def scene_superpoints(
@@ -240,16 +242,35 @@ def scene_superpoints(
 ) -> tuple[np.ndarray | None, str]:
     """The scene's superpoints and where they came from (one of
     :data:`SUPERPOINT_SOURCES`): its own ScanNet ``segs.json`` when it ships one for this
-    cloud, else ScanNet's segmentation of its mesh, else the point graph (both cached);
-    None when switched off."""
+    cloud, else ScanNet's segmentation of its mesh, else the point graph, and where the
+    cloud is too rough for the graph (every point its own superpoint) the segmentation of
+    a TSDF mesh fused from the frames (all cached); None when switched off."""
     if not config.enabled:
         return None, "off"
     given = read_segs_json(scene.root, scene.name, scene.n_points) if config.use_segs_json else None
     if given is not None:
         return given, "segs.json"
     faces = scene.faces if scene.faces is not None and scene.faces.size else None
-    source = "mesh segments" if faces is not None and config.mesh_segments else "point graph"
-    return cached_superpoints(points, scene.colors, config, faces=faces), source
+    if faces is not None and config.mesh_segments:
+        return cached_superpoints(points, scene.colors, config, faces=faces), "mesh segments"
+    graph = cached_superpoints(points, scene.colors, config)
+    if config.fused_segments and scene.frame_ids and int(graph.max(initial=-1)) + 1 == len(graph):
+        fused = cached_fused_segments(
+            points, scene.colors, list(scene.frame_ids), scene.load_frame, config
+        )
+        if fused is not None:
+            return fused, "tsdf segments"
+    return graph, "point graph"
+
+
+def _smoothing(config: SuperpointConfig, source: str) -> SuperpointConfig:
+    """The smoothing's settings for superpoints from ``source``: on TSDF segments,
+    well-voted points keep their labels (``fused_keep_votes``)."""
+    if source == "tsdf segments":
+        return dataclasses.replace(
+            config, keep_votes=max(config.keep_votes, config.fused_keep_votes)
+        )
+    return config
 
 
 def _scene_grids(
@@ -415,6 +436,7 @@ def segment(
         t0 = time.perf_counter()
         segments, superpoint_source = pending.result()
         seconds["superpoints"] += time.perf_counter() - t0
+        smoothing = _smoothing(cfg.superpoints, superpoint_source)
         fill_cells, contact_cells = grids.result()
     bar.close()
 
@@ -428,7 +450,7 @@ def segment(
     if segments is not None and cfg.superpoints.before_merge:
         # Bleeding mask borders and holes are small next to the surface patch a point
         # lies on: let each patch's clear majority decide before instances are compared.
-        before = smooth_labels(before, segments, cfg.superpoints, votes.best)
+        before = smooth_labels(before, segments, smoothing, votes.best)
     seconds["superpoints"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -445,7 +467,7 @@ def segment(
     kept = filter_small(detached, cfg.filter.min_points)
     kept = fill_unassigned(points, kept, cfg.filter.fill_radius, fill_cells)
     if segments is not None and cfg.superpoints.after_fill:
-        kept = smooth_labels(kept, segments, cfg.superpoints, votes.best)
+        kept = smooth_labels(kept, segments, smoothing, votes.best)
     tab = frame_table(kept, observations)
     raw_scores = instance_scores(tab, cfg.merge.k_proj)
     raw_scores = size_prior(raw_scores, tab.n_points, cfg.filter.size_scale)

@@ -67,7 +67,12 @@ def edge_weights(
 
 
 def mesh_segments(
-    points: np.ndarray, faces: np.ndarray, k: float = 0.01, min_vertices: int = 20
+    points: np.ndarray,
+    faces: np.ndarray,
+    k: float = 0.01,
+    min_vertices: int = 20,
+    colors: np.ndarray | None = None,
+    max_color_diff: float = np.inf,
 ) -> np.ndarray:
     """ScanNet's over-segmentation of a triangle mesh: (N,) int64 segment ids 0..S-1.
 
@@ -81,6 +86,10 @@ def mesh_segments(
         Felzenszwalb's scale (ScanNet: 0.01; larger gives larger segments).
     min_vertices : int
         Segments with fewer vertices join a neighbour (ScanNet: 20).
+    colors : (N, 3) uint8, optional
+        Vertex colours: an edge whose ends differ by more than ``max_color_diff`` (RGB
+        distance in [0, 1] units) never joins two segments in the first pass (re0's TSDF
+        meshes; ScanNet's Segmentator looks at normals only).
     """
     n = int(len(points))
     if n == 0:
@@ -89,6 +98,9 @@ def mesh_segments(
         return np.arange(n, dtype=np.int64)
     normals = vertex_normals(points, faces)
     a, b, w = edge_weights(points, faces, normals)
+    if colors is not None and np.isfinite(max_color_diff):
+        rgb = np.asarray(colors, np.float32) / 255.0
+        w[np.linalg.norm(rgb[a] - rgb[b], axis=1) > max_color_diff] = np.inf
     # Equal weights (flat, regularly meshed walls) keep their face order: the
     # Segmentator's std::sort leaves ties in no defined order, a stable sort in one.
     order = np.argsort(w, kind="stable")

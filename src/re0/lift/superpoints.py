@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ import numpy as np
 
 from re0.cachefiles import load_npy, save_npy
 from re0.lift.merge import group_max
+from re0.scene.types import Frame
 
 
 @dataclass
@@ -107,6 +109,56 @@ class SuperpointConfig:
 
     mesh_min_vertices: int = 20
     """Mesh segments with fewer vertices join a neighbour (ScanNet's ``segMinVerts``)."""
+
+    fused_segments: bool = True
+    """On a cloud too rough for the point graph (it fails ``min_flat_frac``: a cloud
+    fused from depth frames) whose scan has frames, fuse a TSDF mesh from the frames and
+    take ScanNet's segmentation of it (``re0.lift.tsdf``), each point the segment of its
+    nearest vertex. Over seven fused scans with ground truth, ``sam`` masks: AP +0.048 on
+    average and up on all seven, AP50 +0.012, AP25 +0.005; noisy masks AP +0.006
+    (docs/quality.md, "Mesh-free scans"). Costs a few seconds per scan on the superpoint
+    thread beside the frame loop (cached)."""
+
+    fused_voxel: float = 0.02
+    """Metres: the TSDF's cell for ``fused_segments``."""
+
+    fused_truncation: float = 0.06
+    """Metres: the TSDF's truncation distance."""
+
+    fused_band: int = 2
+    """Cells around the cloud's points that are integrated (the rest is never meshed)."""
+
+    fused_k: float = 0.005
+    """Felzenszwalb's scale on the TSDF mesh (``mesh_k`` is ScanNet's 0.01 for its own
+    meshes; this one's vertices are noisier, and finer segments lost less on the fused
+    scans)."""
+
+    fused_max_frames: int = 24
+    """Integrate at most this many of the segmented frames into the TSDF, spread evenly
+    over them (0 = all). On seven fused scans all of their 50-55 frames against 24 moved
+    AP within 0.03 and AP50 within 0.06 either way; 24 cut the reading and integration
+    (scene0378_00's 64 frames: 3.9 s instead of 4.7 on the superpoint thread, which the
+    frames' ``sam`` masks share the two cores with)."""
+
+    fused_max_distance: float = 0.05
+    """Metres: points farther than this from the TSDF mesh stay superpoints of their own."""
+
+    fused_max_color_diff: float = 0.15
+    """RGB distance in [0, 1] units: TSDF mesh edges whose ends (each the colour of its
+    nearest cloud point) differ more never join two segments, so a blackboard flush with
+    its wall stays apart from it (scene0378_00: on normals alone the board's instance took
+    10k points of the wall). inf = normals only, as ScanNet's Segmentator."""
+
+    fused_max_cells: int = 1 << 25
+    """Largest TSDF grid (cells; marching cubes holds it densely, about 6 bytes a cell):
+    a room up to about 8 x 8 x 3 m at 2 cm. A larger scan gets no superpoints."""
+
+    fused_keep_votes: int = 3
+    """``keep_votes`` on the TSDF segments: a point whose label won this many votes keeps
+    it through the smoothing, which then mostly fills gaps (the TSDF segments are less
+    pure than a mesh's). With 0 instead (all frames integrated), on fused scene0470_00 AP
+    with ground-truth masks 0.984 -> 0.925 and with noisy masks 0.897 -> 0.858 (the
+    synthetic fused rooms move within 0.03 either way)."""
 
     cache: bool = True
     """Keep each cloud's superpoints on disk (``$RE0_CACHE_DIR/superpoints``, keyed by the
@@ -286,6 +338,58 @@ def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointCon
     return h.hexdigest()
 
 
+def fused_key(
+    points: np.ndarray, colors: np.ndarray, frame_ids: list[int], config: SuperpointConfig
+) -> str:
+    """Content hash of a cloud, the frames its TSDF is fused from (by id: the cloud's bytes
+    stand for the scan) and the TSDF settings."""
+    h = _content_hash(np.asarray(points, np.float32), np.asarray(colors, np.uint8))
+    c = config
+    settings: tuple[float, ...] = (c.fused_voxel, c.fused_truncation, c.fused_band, c.fused_k)
+    settings += (c.fused_max_distance, c.fused_max_color_diff)
+    h.update(repr(("tsdf", _TSDF_VERSION, tsdf_frames(frame_ids, c), settings)).encode())
+    return h.hexdigest()
+
+
+def tsdf_frames(frame_ids: list[int], config: SuperpointConfig) -> list[int]:
+    """The frames a TSDF is fused from: ``frame_ids``, or ``fused_max_frames`` of them
+    spread evenly."""
+    ids = list(frame_ids)
+    cap = config.fused_max_frames
+    if cap <= 0 or len(ids) <= cap:
+        return ids
+    return [ids[int(i)] for i in np.unique(np.round(np.linspace(0, len(ids) - 1, cap)))]
+
+
+def cached_fused_segments(
+    points: np.ndarray,
+    colors: np.ndarray,
+    frame_ids: list[int],
+    load_frame: Callable[[int], Frame],
+    config: SuperpointConfig,
+    cache_dir: Path | str | None = None,
+) -> np.ndarray | None:
+    """:func:`re0.lift.tsdf.fused_segments` of the cloud and the frames
+    :func:`tsdf_frames` picks from ``frame_ids`` (read with ``load_frame`` only on a cache
+    miss), through the on-disk cache when ``config.cache``; None when no mesh can be made
+    (not cached: that test is quick)."""
+    from re0.lift.tsdf import fused_segments
+
+    def build() -> np.ndarray | None:
+        c = config
+        frames = map(load_frame, tsdf_frames(frame_ids, c))
+        return fused_segments(
+            points, frames, c.fused_voxel, c.fused_truncation, c.fused_band, c.fused_k,
+            c.fused_max_distance, c.fused_max_cells, colors, c.fused_max_color_diff,
+        )  # fmt: skip
+
+    if not config.cache:
+        return build()
+    return _through_cache(
+        fused_key(points, colors, frame_ids, config), len(points), build, cache_dir
+    )
+
+
 def mesh_key(points: np.ndarray, faces: np.ndarray, config: SuperpointConfig) -> str:
     """Content hash of a mesh and the settings of its segmentation."""
     h = _content_hash(np.asarray(points, np.float32), np.asarray(faces, np.int64))
@@ -295,6 +399,8 @@ def mesh_key(points: np.ndarray, faces: np.ndarray, config: SuperpointConfig) ->
 
 # Bump when the mesh segmentation changes, so old cache entries are not reused.
 _MESH_VERSION = 1
+# Bump when the TSDF segmentation changes.
+_TSDF_VERSION = 1
 
 
 def cached_superpoints(
@@ -322,19 +428,31 @@ def cached_superpoints(
 
     if not config.cache:
         return build()
+    key = mesh_key(points, mesh, config) if mesh is not None else None
+    seg = _through_cache(
+        key or superpoint_key(points, colors, config), len(points), build, cache_dir
+    )
+    assert seg is not None  # build() always gives segments
+    return seg
+
+
+def _through_cache(
+    key: str,
+    n_points: int,
+    build: Callable[[], np.ndarray | None],
+    cache_dir: Path | str | None,
+) -> np.ndarray | None:
+    """The entry ``key`` of the superpoint cache, else ``build()`` (stored unless None)."""
     from re0.masks.cache import default_cache_dir
 
-    if mesh is not None:
-        key = mesh_key(points, mesh, config)
-    else:
-        key = superpoint_key(points, colors, config)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir() / "superpoints"
     path = folder / f"{key}.npy"
-    seg = load_npy(path, (points.shape[0],))
+    seg = load_npy(path, (n_points,))
     if seg is not None and seg.dtype == np.int64:
         return seg
     seg = build()
-    save_npy(path, seg)
+    if seg is not None:
+        save_npy(path, seg)
     return seg
 
 

@@ -1,0 +1,139 @@
+"""TSDF superpoints for clouds too rough for the point graph (``re0.lift.tsdf``), on a
+floor meeting a wall, ray-cast exactly into a few depth frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from re0.lift.superpoints import SuperpointConfig, cached_fused_segments
+from re0.lift.tsdf import fused_segments, tsdf_mesh
+from re0.scene.types import Frame, Intrinsics, Scene
+
+WALL_X = 2.0  # the wall is the plane x = 2, the floor z = 0
+
+
+def _camera(y: float) -> np.ndarray:
+    """Camera-to-world at (0, y, 1.2) looking along +x, tilted 30 degrees down (OpenCV
+    axes: x right, y down, z forward)."""
+    f = np.array([np.cos(np.pi / 6), 0.0, -np.sin(np.pi / 6)])
+    r = np.array([0.0, -1.0, 0.0])
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([r, np.cross(f, r), f], axis=1)
+    pose[:3, 3] = (0.0, y, 1.2)
+    return pose
+
+
+def _frames(n: int = 5) -> list[Frame]:
+    """Exact depth of the floor and the wall (to 1.6 m high) from ``n`` cameras."""
+    k = Intrinsics(fx=120.0, fy=120.0, cx=79.5, cy=59.5, width=160, height=120)
+    v, u = np.mgrid[0:120, 0:160].astype(np.float64)
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], -1)
+    frames = []
+    for i, y in enumerate(np.linspace(-0.4, 0.4, n)):
+        pose = _camera(float(y))
+        d = rays @ pose[:3, :3].T  # world direction per pixel, camera z = 1
+        o = pose[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_floor = np.where(d[..., 2] < 0, -o[2] / d[..., 2], np.inf)
+            t_wall = np.where(d[..., 0] > 0, (WALL_X - o[0]) / d[..., 0], np.inf)
+        wall_hit = o[2] + t_wall * d[..., 2]
+        t_wall = np.where((wall_hit >= 0) & (wall_hit <= 1.6), t_wall, np.inf)
+        depth = np.minimum(t_floor, t_wall)  # along camera z, since rays have z = 1
+        depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+        color = np.full((120, 160, 3), 128, np.uint8)
+        frames.append(Frame(i, color, depth, pose, k))
+    return frames
+
+
+def _rough_cloud(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Floor and wall points 2 cm apart, 1 cm of noise (a fused cloud's thickness), and
+    which plane each lies on (0 floor, 1 wall)."""
+    rng = np.random.default_rng(seed)
+    a, b = np.meshgrid(np.arange(1.0, 1.98, 0.02), np.arange(-0.5, 0.5, 0.02))
+    floor = np.stack([a.ravel(), b.ravel(), np.zeros(a.size)], 1)
+    h, b2 = np.meshgrid(np.arange(0.02, 1.0, 0.02), np.arange(-0.5, 0.5, 0.02))
+    wall = np.stack([np.full(h.size, WALL_X), b2.ravel(), h.ravel()], 1)
+    pts = np.concatenate([floor, wall])
+    pts = (pts + rng.normal(0, 0.01, pts.shape)).astype(np.float32)
+    return pts, np.repeat([0, 1], [len(floor), len(wall)])
+
+
+def test_tsdf_mesh_lies_on_the_surfaces_the_frames_see() -> None:
+    pts, _ = _rough_cloud()
+    mesh = tsdf_mesh(pts, _frames(), voxel=0.02, truncation=0.06, band=2, max_cells=1 << 22)
+    assert mesh is not None
+    verts, faces = mesh
+    assert len(faces) > 1000 and faces.max() < len(verts)
+    # Every vertex on the floor or on the wall (the cloud's noise is averaged out): the
+    # depth is exact, so within a fraction of a cell; no surface behind the wall.
+    off = np.minimum(np.abs(verts[:, 2]), np.abs(verts[:, 0] - WALL_X))
+    assert np.quantile(off, 0.99) < 0.01
+    assert verts[:, 0].max() < WALL_X + 0.02
+    # A grid over the cap makes no mesh.
+    assert tsdf_mesh(pts, _frames(), 0.02, 0.06, 2, max_cells=1000) is None
+
+
+def test_fused_segments_cut_floor_from_wall() -> None:
+    pts, plane = _rough_cloud()
+    seg = fused_segments(pts, _frames())
+    assert seg is not None and seg.shape == (len(pts),)
+    # Each segment lies on one plane (the crease cuts the graph), and the segments are
+    # patches, not points.
+    pairs = np.unique(np.stack([seg, plane], 1), axis=0)
+    mixed = np.bincount(pairs[:, 0]) > 1
+    assert np.isin(seg, np.flatnonzero(mixed)).mean() < 0.02
+    assert np.unique(seg).size < len(pts) / 50
+
+
+def test_rough_cloud_with_frames_gets_tsdf_segments(tmp_path: Path) -> None:
+    from re0.pipeline import _smoothing, scene_superpoints
+
+    pts, _ = _rough_cloud()
+    cols = np.full((len(pts), 3), 128, np.uint8)
+    frames = {f.index: f for f in _frames()}
+    scene = Scene("s", tmp_path, pts, cols, sorted(frames), frames.__getitem__)
+    cfg = SuperpointConfig(cache=False, flat_sample=2000)
+    seg, source = scene_superpoints(scene, pts, cfg)
+    assert source == "tsdf segments" and seg is not None
+    assert np.unique(seg).size < len(pts) / 50
+    assert _smoothing(cfg, source).keep_votes == cfg.fused_keep_votes
+    assert _smoothing(cfg, "point graph") is cfg
+    off = SuperpointConfig(cache=False, flat_sample=2000, fused_segments=False)
+    graph, source = scene_superpoints(scene, pts, off)
+    assert source == "point graph" and graph is not None
+    assert np.unique(graph).size == len(pts)  # too rough: every point its own
+    # Without frames there is nothing to fuse.
+    bare = Scene("s", tmp_path, pts, cols, [], frames.__getitem__)
+    assert scene_superpoints(bare, pts, cfg)[1] == "point graph"
+
+
+def test_fused_segments_are_cached_without_reading_frames_again(tmp_path: Path) -> None:
+    pts, _ = _rough_cloud()
+    cols = np.full((len(pts), 3), 128, np.uint8)
+    frames = _frames()
+    reads: list[int] = []
+
+    def load(i: int) -> Frame:
+        reads.append(i)
+        return frames[i]
+
+    cfg = SuperpointConfig()
+    first = cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, cfg, tmp_path)
+    again = cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, cfg, tmp_path)
+    assert first is not None and again is not None and reads == [0, 1, 2, 3, 4]
+    np.testing.assert_array_equal(first, again)
+    # Other frames: another entry; a frame cap reads that many, spread over the scan.
+    cached_fused_segments(pts, cols, [0, 1, 2], load, cfg, tmp_path)
+    assert reads[5:] == [0, 1, 2]
+    capped = SuperpointConfig(fused_max_frames=3)
+    cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, capped, tmp_path)
+    assert reads[8:] == [0, 2, 4]
+
+
+@pytest.mark.parametrize("n_points", [0, 1])
+def test_tiny_clouds_make_no_mesh(n_points: int) -> None:
+    pts = np.zeros((n_points, 3), np.float32)
+    assert fused_segments(pts, _frames(2)) is None
