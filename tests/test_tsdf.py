@@ -72,8 +72,11 @@ def test_tsdf_mesh_lies_on_the_surfaces_the_frames_see() -> None:
     off = np.minimum(np.abs(verts[:, 2]), np.abs(verts[:, 0] - WALL_X))
     assert np.quantile(off, 0.99) < 0.01
     assert verts[:, 0].max() < WALL_X + 0.02
-    # A grid over the cap makes no mesh.
+    # A grid over the cap makes no mesh, and is never allocated (this one would hold
+    # 10^11 cells).
     assert tsdf_mesh(pts, _frames(), 0.02, 0.06, 2, max_cells=1000) is None
+    far = np.concatenate([pts, [[100.0, 100.0, 100.0]]]).astype(np.float32)
+    assert tsdf_mesh(far, _frames(), 0.02, 0.06, 2, max_cells=1 << 25) is None
 
 
 def test_fused_segments_cut_floor_from_wall() -> None:

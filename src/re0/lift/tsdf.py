@@ -25,18 +25,24 @@ from re0.arrays import dilate_cells
 from re0.scene.types import Frame
 
 
-def band_cells(
-    points: np.ndarray, voxel: float, band: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The grid over the cloud: ``(origin (3,), dims (3,), cells)``, ``cells`` the flat
-    (C-order) indices of the grid points within ``band`` voxels (26-neighbourhood, per
-    step) of a cell holding a point. Grid point ``i, j, k`` sits at ``origin + voxel *
-    (i, j, k)``; the grid has ``band + 1`` cells of margin on every side."""
+def grid_shape(points: np.ndarray, voxel: float, band: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(origin (3,), dims (3,))`` of the grid over the cloud: grid point ``i, j, k`` sits
+    at ``origin + voxel * (i, j, k)``, with ``band + 1`` cells of margin on every side."""
     p = np.asarray(points, np.float64)
     margin = band + 1
     origin = np.floor(p.min(axis=0) / voxel) * voxel - margin * voxel
-    cell = np.floor((p - origin) / voxel).astype(np.int64)
-    dims = cell.max(axis=0) + 1 + margin
+    dims = np.floor((p.max(axis=0) - origin) / voxel).astype(np.int64) + 1 + margin
+    return origin, dims
+
+
+def band_cells(
+    points: np.ndarray, voxel: float, band: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid over the cloud (:func:`grid_shape`) and ``cells``, the flat (C-order)
+    indices of the grid points within ``band`` voxels (26-neighbourhood, per step) of a
+    cell holding a point: ``(origin, dims, cells)``."""
+    origin, dims = grid_shape(points, voxel, band)
+    cell = np.floor((np.asarray(points, np.float64) - origin) / voxel).astype(np.int64)
     occupied = np.zeros(tuple(dims), bool)
     occupied[cell[:, 0], cell[:, 1], cell[:, 2]] = True
     for _ in range(band):
@@ -95,9 +101,10 @@ def tsdf_mesh(
 
     if len(points) == 0:
         return None
-    origin, dims, cells = band_cells(points, voxel, band)
-    if int(np.prod(dims)) > max_cells:
+    # The cap before any grid is allocated: a building-sized scan would not fit.
+    if int(np.prod(grid_shape(points, voxel, band)[1])) > max_cells:
         return None
+    origin, dims, cells = band_cells(points, voxel, band)
     grid = np.stack(np.unravel_index(cells, tuple(dims)), axis=1)
     tsdf, count = integrate(origin + voxel * grid, frames, truncation)
     volume = np.ones(tuple(dims), np.float32)  # unobserved: free space (never meshed)
