@@ -6,8 +6,10 @@ are noise, so the point graph's flatness test rejects it (2.5 % of scene0378_00'
 pass) and no superpoints are built. The frames themselves still hold the surfaces: a
 truncated signed distance (TSDF, the fusion that made ScanNet's own meshes) averages the
 depth of every view into one thin zero level, marching cubes turns it into a mesh, and
-ScanNet's segmentation of that mesh (``re0.lift.mesh_segments``) gives the superpoints.
-Each cloud point takes the segment of its nearest mesh vertex.
+ScanNet's segmentation of that mesh (``re0.lift.mesh_segments``), with edges between
+vertices of different colour cut (a blackboard is one plane with its wall), gives the
+superpoints. Each cloud point takes the segment of its nearest mesh vertex. The settings
+are ``SuperpointConfig.fused_*``.
 
 Only the cells within ``band`` voxels of the cloud's points are integrated (the surfaces
 are where the cloud is), and a cube is meshed only when all eight of its corners were
@@ -21,17 +23,17 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from re0.arrays import dilate_cells
+from re0.arrays import col_bounds, dilate_cells
 from re0.scene.types import Frame
 
 
 def grid_shape(points: np.ndarray, voxel: float, band: int) -> tuple[np.ndarray, np.ndarray]:
     """``(origin (3,), dims (3,))`` of the grid over the cloud: grid point ``i, j, k`` sits
     at ``origin + voxel * (i, j, k)``, with ``band + 1`` cells of margin on every side."""
-    p = np.asarray(points, np.float64)
+    lo, hi = col_bounds(np.asarray(points, np.float64))
     margin = band + 1
-    origin = np.floor(p.min(axis=0) / voxel) * voxel - margin * voxel
-    dims = np.floor((p.max(axis=0) - origin) / voxel).astype(np.int64) + 1 + margin
+    origin = np.floor(lo / voxel) * voxel - margin * voxel
+    dims = np.floor((hi - origin) / voxel).astype(np.int64) + 1 + margin
     return origin, dims
 
 
