@@ -72,7 +72,7 @@ class SuperpointConfig:
     frames, registration error leaves surfaces centimetres thick and few points pass
     (2.5 % on scene0378_00, against 66 % on scene0470_00's mesh and 84-87 % on the
     synthetic rooms): the graph would join almost nothing, and cost 2.3 s there. 0 always
-    builds."""
+    builds. Such a cloud gets ``fused_segments`` instead, when its scan has frames."""
 
     flat_sample: int = 20000
     """Points (a fixed random sample) on which ``min_flat_frac`` is estimated."""
