@@ -172,14 +172,16 @@ def test_mesh_segments_are_cached_by_mesh(tmp_path: Path) -> None:
     assert mesh_key(pts, faces, SuperpointConfig(mesh_k=0.05)) != entry.stem
 
 
-def test_cli_switch_turns_mesh_segments_off() -> None:
+@pytest.mark.parametrize(
+    ("flag", "field"),
+    [("--no-mesh-segments", "mesh_segments"), ("--no-fused-segments", "fused_segments")],
+)
+def test_cli_switches_turn_mesh_and_tsdf_segments_off(flag: str, field: str) -> None:
     from re0.cli import build_parser, segment_config
 
     on = segment_config(build_parser().parse_args(["segment", "s", "--out", "o"]))
-    off = segment_config(
-        build_parser().parse_args(["segment", "s", "--out", "o", "--no-mesh-segments"])
-    )
-    assert on.superpoints.mesh_segments and not off.superpoints.mesh_segments
+    off = segment_config(build_parser().parse_args(["segment", "s", "--out", "o", flag]))
+    assert getattr(on.superpoints, field) and not getattr(off.superpoints, field)
 
 
 def test_a_colour_edge_cuts_a_flat_mesh_only_when_asked() -> None:

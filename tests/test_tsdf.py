@@ -140,13 +140,3 @@ def test_fused_segments_are_cached_without_reading_frames_again(tmp_path: Path) 
 def test_tiny_clouds_make_no_mesh(n_points: int) -> None:
     pts = np.zeros((n_points, 3), np.float32)
     assert fused_segments(pts, _frames(2)) is None
-
-
-def test_cli_switch_turns_fused_segments_off() -> None:
-    from re0.cli import build_parser, segment_config
-
-    on = segment_config(build_parser().parse_args(["segment", "s", "--out", "o"]))
-    off = segment_config(
-        build_parser().parse_args(["segment", "s", "--out", "o", "--no-fused-segments"])
-    )
-    assert on.superpoints.fused_segments and not off.superpoints.fused_segments

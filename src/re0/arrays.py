@@ -86,6 +86,8 @@ class PointGrid(NamedTuple):
     """Edge of a cell (m)."""
     pad: int
     """Empty cells on every side of the points' bounding box."""
+    origin: np.ndarray
+    """(3,) float64 world position of the corner of cell (0, 0, 0)."""
 
 
 def point_grid(points: np.ndarray, size: float, pad: int = 0) -> PointGrid:
@@ -98,7 +100,7 @@ def point_grid(points: np.ndarray, size: float, pad: int = 0) -> PointGrid:
     cell -= lo - pad
     dims = hi - lo + 1 + 2 * pad
     flat = np.asarray(np.ravel_multi_index(cell.T, dims), np.int64)
-    return PointGrid(flat, dims, float(size), int(pad))
+    return PointGrid(flat, dims, float(size), int(pad), (lo - pad) * float(size))
 
 
 def dilate_cells(grid: np.ndarray) -> np.ndarray:

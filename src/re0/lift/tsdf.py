@@ -23,33 +23,20 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from re0.arrays import col_bounds, dilate_cells
+from re0.arrays import PointGrid, dilate_cells, point_grid
 from re0.scene.types import Frame
 
 
-def grid_shape(points: np.ndarray, voxel: float, band: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(origin (3,), dims (3,))`` of the grid over the cloud: grid point ``i, j, k`` sits
-    at ``origin + voxel * (i, j, k)``, with ``band + 1`` cells of margin on every side."""
-    lo, hi = col_bounds(np.asarray(points, np.float64))
-    margin = band + 1
-    origin = np.floor(lo / voxel) * voxel - margin * voxel
-    dims = np.floor((hi - origin) / voxel).astype(np.int64) + 1 + margin
-    return origin, dims
-
-
-def band_cells(
-    points: np.ndarray, voxel: float, band: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The grid over the cloud (:func:`grid_shape`) and ``cells``, the flat (C-order)
-    indices of the grid points within ``band`` voxels (26-neighbourhood, per step) of a
-    cell holding a point: ``(origin, dims, cells)``."""
-    origin, dims = grid_shape(points, voxel, band)
-    cell = np.floor((np.asarray(points, np.float64) - origin) / voxel).astype(np.int64)
-    occupied = np.zeros(tuple(dims), bool)
-    occupied[cell[:, 0], cell[:, 1], cell[:, 2]] = True
+def band_cells(grid: PointGrid, band: int) -> np.ndarray:
+    """Flat indices of the cells of ``grid`` (a cloud's :func:`re0.arrays.point_grid`,
+    padded by more than ``band``) within ``band`` steps (26-neighbourhood) of a cell
+    holding a point."""
+    occupied = np.zeros(int(np.prod(grid.dims)), bool)
+    occupied[grid.flat] = True
+    occupied = occupied.reshape(tuple(grid.dims))
     for _ in range(band):
         occupied = dilate_cells(occupied)
-    return origin, dims, np.flatnonzero(occupied.ravel())
+    return np.flatnonzero(occupied.ravel())
 
 
 def integrate(
@@ -103,32 +90,34 @@ def tsdf_mesh(
 
     if len(points) == 0:
         return None
-    # The cap before any grid is allocated: a building-sized scan would not fit.
-    if int(np.prod(grid_shape(points, voxel, band)[1])) > max_cells:
+    # Cell (i, j, k) has its corner at origin + voxel * (i, j, k); band + 1 cells of
+    # margin keep the band and the cubes around it inside the grid. The cap comes before
+    # any dense grid is allocated: a building-sized scan would not fit.
+    grid = point_grid(points, voxel, pad=band + 1)
+    if int(np.prod(grid.dims)) > max_cells:
         return None
-    origin, dims, cells = band_cells(points, voxel, band)
-    grid = np.stack(np.unravel_index(cells, tuple(dims)), axis=1)
-    tsdf, count = integrate(origin + voxel * grid, frames, truncation)
-    volume = np.ones(tuple(dims), np.float32)  # unobserved: free space (never meshed)
+    cells = band_cells(grid, band)
+    shape = tuple(grid.dims)
+    corners = np.stack(np.unravel_index(cells, shape), axis=1)
+    tsdf, count = integrate(grid.origin + voxel * corners, frames, truncation)
+    volume = np.ones(shape, np.float32)  # unobserved: free space (never meshed)
     volume.ravel()[cells] = np.where(count > 0, tsdf, np.float32(1.0))
-    seen = np.zeros(tuple(dims), bool)
+    seen = np.zeros(shape, bool)
     seen.ravel()[cells] = count > 0
     # The cube with corners i..i+1 (per axis) is meshed only when all eight corners were
     # observed; scikit-image reads a cube's mask at its far corner, i + 1.
-    whole = seen[1:, 1:, 1:].copy()
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                whole &= seen[dx : dims[0] - 1 + dx, dy : dims[1] - 1 + dy, dz : dims[2] - 1 + dz]
+    n0, n1, n2 = (int(n) - 1 for n in grid.dims)
     mask = np.zeros_like(seen)
-    mask[1:, 1:, 1:] = whole
+    mask[1:, 1:, 1:] = np.logical_and.reduce(
+        [seen[a : a + n0, b : b + n1, c : c + n2] for a, b, c in np.ndindex(2, 2, 2)]
+    )
     if not (volume[mask] < 0).any():
         return None  # nothing behind a surface: no zero level to mesh
     try:
         verts, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(voxel,) * 3, mask=mask)
     except RuntimeError:  # no cube where the level is crossed
         return None
-    return (verts + origin).astype(np.float32), faces.astype(np.int64)
+    return (verts + grid.origin).astype(np.float32), faces.astype(np.int64)
 
 
 def fused_segments(
