@@ -140,3 +140,98 @@ def test_fused_segments_are_cached_without_reading_frames_again(tmp_path: Path) 
 def test_tiny_clouds_make_no_mesh(n_points: int) -> None:
     pts = np.zeros((n_points, 3), np.float32)
     assert fused_segments(pts, _frames(2)) is None
+
+
+def _shifted(frame: Frame, dx: float) -> Frame:
+    pose = frame.pose.copy()
+    pose[0, 3] += dx
+    return Frame(frame.index, frame.color, frame.depth, pose, frame.intrinsics)
+
+
+def test_tsdf_fuses_the_frames_with_the_refined_poses(tmp_path: Path) -> None:
+    """With the pose refinement on, the frame loop posts each refined pose and the TSDF
+    (on the superpoint thread) waits for it: its mesh lies where the votes land, not
+    where the scan's poses (here 5 cm off) would put it."""
+    import threading
+
+    from re0.pipeline import PoseBoard, scene_superpoints
+
+    pts, _ = _rough_cloud()
+    cols = np.full((len(pts), 3), 128, np.uint8)
+    exact = {f.index: f for f in _frames()}
+    off = {i: _shifted(f, 0.05) for i, f in exact.items()}
+    cfg = SuperpointConfig(cache=False, flat_sample=2000)
+    want, _ = scene_superpoints(Scene("s", tmp_path, pts, cols, sorted(exact), exact.get), pts, cfg)
+    scene = Scene("s", tmp_path, pts, cols, sorted(off), off.__getitem__)
+    raw, _ = scene_superpoints(scene, pts, cfg)
+    assert want is not None and raw is not None and not np.array_equal(raw, want)
+
+    board = PoseBoard(sorted(off), "refined")
+    # Posted from another thread after the reader has started waiting.
+    poster = threading.Timer(0.2, lambda: [board.post(i, f.pose) for i, f in exact.items()])
+    poster.start()
+    got, source = scene_superpoints(scene, pts, cfg, board)
+    poster.join()
+    assert source == "tsdf segments" and got is not None
+    np.testing.assert_array_equal(got, want)
+    # A board closed before anything was posted releases its readers with the scan's
+    # poses (the frame loop stopped).
+    closed = PoseBoard(sorted(off), "refined")
+    closed.close()
+    np.testing.assert_array_equal(scene_superpoints(scene, pts, cfg, closed)[0], raw)
+    # The refined poses have their own cache entry.
+    cached = SuperpointConfig(flat_sample=2000)
+    from re0.lift.superpoints import fused_key
+
+    assert fused_key(pts, cols, sorted(off), cached) != fused_key(
+        pts, cols, sorted(off), cached, "refined"
+    )
+
+
+class _FailsOnThirdFrame:
+    """A mask provider that stops the frame loop part-way (a corrupt frame, Ctrl-C)."""
+
+    name = "fails"
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        self.calls += 1
+        if self.calls == 3:
+            raise RuntimeError("frame 2 is broken")
+        return np.ones(frame.depth.shape, np.int32)
+
+    def cache_key(self) -> str:
+        return "fails"
+
+
+def test_a_failing_frame_loop_does_not_leave_the_tsdf_waiting(tmp_path: Path) -> None:
+    """With the refinement on, the TSDF thread waits for poses the loop posts; the loop's
+    error must come back instead of a hang."""
+    import threading
+
+    from re0.pipeline import SegmentConfig, segment
+
+    pts, _ = _rough_cloud()
+    cols = np.full((len(pts), 3), 128, np.uint8)
+    frames = {f.index: f for f in _frames()}
+    scene = Scene("s", tmp_path, pts, cols, sorted(frames), frames.__getitem__)
+    cfg = SegmentConfig(method="re0")
+    cfg.apply_method()
+    cfg.registration.enabled = True
+    cfg.superpoints.cache = False
+    cfg.superpoints.flat_sample = 2000
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            segment(scene, _FailsOnThirdFrame(), cfg, progress=False)
+        except BaseException as e:  # noqa: BLE001 - handed to the test's thread
+            errors.append(e)
+
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+    worker.join(120)
+    assert not worker.is_alive(), "segment() hung after the frame loop failed"
+    assert len(errors) == 1 and "frame 2 is broken" in str(errors[0])

@@ -238,13 +238,17 @@ SUPERPOINT_SOURCES = ("off", "segs.json", "mesh segments", "point graph", "tsdf 
 
 
 def scene_superpoints(
-    scene: Scene, points: np.ndarray, config: SuperpointConfig
+    scene: Scene,
+    points: np.ndarray,
+    config: SuperpointConfig,
+    poses: PoseBoard | None = None,
 ) -> tuple[np.ndarray | None, str]:
     """The scene's superpoints and where they came from (one of
     :data:`SUPERPOINT_SOURCES`): its own ScanNet ``segs.json`` when it ships one for this
     cloud, else ScanNet's segmentation of its mesh, else the point graph, and where the
     cloud is too rough for the graph (every point its own superpoint) the segmentation of
-    a TSDF mesh fused from the frames (all cached); None when switched off."""
+    a TSDF mesh fused from the frames (all cached); None when switched off. With
+    ``poses`` the TSDF fuses each frame with the pose posted there (the refined one)."""
     if not config.enabled:
         return None, "off"
     given = read_segs_json(scene.root, scene.name, scene.n_points) if config.use_segs_json else None
@@ -255,12 +259,47 @@ def scene_superpoints(
         return cached_superpoints(points, scene.colors, config, faces=faces), "mesh segments"
     graph = cached_superpoints(points, scene.colors, config)
     if config.fused_segments and scene.frame_ids and int(graph.max(initial=-1)) + 1 == len(graph):
+        load, key = scene.load_frame, ""
+        if poses is not None:
+            load, key = poses.loader(scene.load_frame), poses.key
         fused = cached_fused_segments(
-            points, scene.colors, list(scene.frame_ids), scene.load_frame, config
+            points, scene.colors, list(scene.frame_ids), load, config, poses=key
         )
         if fused is not None:
             return fused, "tsdf segments"
     return graph, "point graph"
+
+
+class PoseBoard:
+    """The pose each frame is lifted with, posted by the frame loop as the per-frame
+    refinement finds it, for the TSDF on the superpoint thread: its mesh must lie where
+    the votes land, so it fuses the frames with the same (refined) poses, reading each
+    frame once its pose is there. Frames never posted (the loop stopped) keep the
+    scan's pose."""
+
+    def __init__(self, frame_ids: list[int], key: str) -> None:
+        self.key = key
+        """What the posted poses are (a cache-key part: the refinement's settings)."""
+        self._poses: dict[int, Future[np.ndarray | None]] = {f: Future() for f in frame_ids}
+
+    def post(self, frame_id: int, pose: np.ndarray) -> None:
+        slot = self._poses.get(frame_id)
+        if slot is not None and not slot.done():
+            slot.set_result(pose)
+
+    def close(self) -> None:
+        """Release every reader still waiting (with the scan's own poses)."""
+        for slot in self._poses.values():
+            if not slot.done():
+                slot.set_result(None)
+
+    def loader(self, load_frame: Callable[[int], Frame]) -> Callable[[int], Frame]:
+        def load(frame_id: int) -> Frame:
+            pose = self._poses[frame_id].result()
+            frame = load_frame(frame_id)
+            return frame if pose is None else dataclasses.replace(frame, pose=pose)
+
+        return load
 
 
 def _smoothing(config: SuperpointConfig, source: str) -> SuperpointConfig:
@@ -356,11 +395,12 @@ def _frame_loop(
     observations: list[FrameObservation],
     seconds: dict[str, float],
     bar: Any,
+    poses: PoseBoard | None = None,
 ) -> int:
     """Stream the frames: masks, projection, alignment and votes; returns the next id.
 
-    Appends one sparse observation per frame to ``observations`` and adds stage times
-    to ``seconds``.
+    Appends one sparse observation per frame to ``observations``, adds stage times
+    to ``seconds`` and posts each refined pose to ``poses``.
     """
     next_id = 1
     pos = 0
@@ -373,6 +413,8 @@ def _frame_loop(
                 t0 = time.perf_counter()
                 labels = job.result()
                 pose = frame.pose if pose_job is None else pose_job.result()
+                if poses is not None:
+                    poses.post(frame.index, pose)
                 proj = project(points, pose, frame.intrinsics, frame.depth, cfg.projection)
                 mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
                 t1 = time.perf_counter()
@@ -427,12 +469,22 @@ def segment(
     # stream (the heavy parts, kNN, eigh, matrix products, release the GIL), so on two
     # cores their cost mostly hides behind decoding. seconds["superpoints"] is the wait
     # after the frame loop plus the smoothing.
+    # With the refinement on, a TSDF waits for the refined poses of its frames.
+    board = None
+    if cfg.registration.enabled:
+        board = PoseBoard(list(scene.frame_ids), repr(cfg.registration))
     with ThreadPoolExecutor(max_workers=1) as pool:
-        pending = pool.submit(scene_superpoints, scene, points, cfg.superpoints)
+        pending = pool.submit(scene_superpoints, scene, points, cfg.superpoints, board)
         # The fill's and the unions' point grids, also of the cloud alone (one pass of
         # floor / ravel each, 20-30 ms on scene0378_00), queue behind them.
         grids = pool.submit(_scene_grids, points, cfg)
-        next_id = _frame_loop(scene, provider, points, cfg, votes, observations, seconds, bar)
+        try:
+            next_id = _frame_loop(
+                scene, provider, points, cfg, votes, observations, seconds, bar, board
+            )
+        finally:  # never leave the superpoint thread waiting (the pool's exit joins it)
+            if board is not None:
+                board.close()
         t0 = time.perf_counter()
         segments, superpoint_source = pending.result()
         seconds["superpoints"] += time.perf_counter() - t0

@@ -339,15 +339,23 @@ def superpoint_key(points: np.ndarray, colors: np.ndarray, config: SuperpointCon
 
 
 def fused_key(
-    points: np.ndarray, colors: np.ndarray, frame_ids: list[int], config: SuperpointConfig
+    points: np.ndarray,
+    colors: np.ndarray,
+    frame_ids: list[int],
+    config: SuperpointConfig,
+    poses: str = "",
 ) -> str:
     """Content hash of a cloud, the frames its TSDF is fused from (by id: the cloud's bytes
-    stand for the scan) and the TSDF settings."""
+    stand for the scan), the TSDF settings and ``poses`` (what the frames' poses are:
+    "" = the scan's own, else the settings of the refinement that made them)."""
     h = _content_hash(np.asarray(points, np.float32), np.asarray(colors, np.uint8))
     c = config
     settings: tuple[float, ...] = (c.fused_voxel, c.fused_truncation, c.fused_band, c.fused_k)
     settings += (c.fused_max_distance, c.fused_max_color_diff)
-    h.update(repr(("tsdf", _TSDF_VERSION, tsdf_frames(frame_ids, c), settings)).encode())
+    frames = tsdf_frames(frame_ids, c)
+    h.update(repr(("tsdf", _TSDF_VERSION, frames, settings)).encode())
+    if poses:  # the scan's own poses keep the keys they had before this argument
+        h.update(repr(("poses", poses)).encode())
     return h.hexdigest()
 
 
@@ -368,11 +376,12 @@ def cached_fused_segments(
     load_frame: Callable[[int], Frame],
     config: SuperpointConfig,
     cache_dir: Path | str | None = None,
+    poses: str = "",
 ) -> np.ndarray | None:
     """:func:`re0.lift.tsdf.fused_segments` of the cloud and the frames
     :func:`tsdf_frames` picks from ``frame_ids`` (read with ``load_frame`` only on a cache
     miss), through the on-disk cache when ``config.cache``; None when no mesh can be made
-    (not cached: that test is quick)."""
+    (not cached: that test is quick). ``poses``: see :func:`fused_key`."""
     from re0.lift.tsdf import fused_segments
 
     def build() -> np.ndarray | None:
@@ -386,7 +395,7 @@ def cached_fused_segments(
     if not config.cache:
         return build()
     return _through_cache(
-        fused_key(points, colors, frame_ids, config), len(points), build, cache_dir
+        fused_key(points, colors, frame_ids, config, poses), len(points), build, cache_dir
     )
 
 
