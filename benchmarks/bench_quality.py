@@ -212,9 +212,6 @@ def run(
         from re0.lift.registration import perturb_poses
 
         sc = perturb_poses(sc, *pose_noise)
-        # The TSDF's cache key stands for the poses by the cloud's bytes (they made a
-        # fused cloud); perturbed poses leave those bytes as they are.
-        cfg.superpoints.cache = False
     prov = mask_provider(masks, sc, sam_fields)
     t0 = time.perf_counter()
     res = segment(sc, prov, cfg, progress=False)

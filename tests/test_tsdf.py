@@ -184,8 +184,29 @@ def test_tsdf_fuses_the_frames_with_the_refined_poses(tmp_path: Path) -> None:
     from re0.lift.superpoints import fused_key
 
     assert fused_key(pts, cols, sorted(off), cached) != fused_key(
-        pts, cols, sorted(off), cached, "refined"
+        pts, cols, sorted(off), cached, refined="refined"
     )
+
+
+def test_fused_key_follows_the_scan_poses(tmp_path: Path) -> None:
+    """A scan's listed poses enter the TSDF's cache key: edited pose files (or a
+    benchmark's perturbation) with the same cloud get a new entry, not stale segments."""
+    from re0.lift.registration import perturb_poses
+    from re0.lift.superpoints import fused_key
+
+    pts, _ = _rough_cloud()
+    cols = np.full((len(pts), 3), 128, np.uint8)
+    frames = {f.index: f for f in _frames()}
+    poses = {i: f.pose for i, f in frames.items()}
+    scene = Scene("s", tmp_path, pts, cols, sorted(frames), frames.__getitem__, poses=poses)
+    cfg = SuperpointConfig()
+    key = fused_key(pts, cols, scene.frame_ids, cfg, scene.poses)
+    assert key == fused_key(pts, cols, scene.frame_ids, cfg, dict(poses))
+    moved = perturb_poses(scene, 0.5, 0.01)
+    assert moved.poses is not None
+    for fid in scene.frame_ids:  # the listed poses move as the frames' do
+        np.testing.assert_array_equal(moved.poses[fid], moved.load_frame(fid).pose)
+    assert fused_key(pts, cols, scene.frame_ids, cfg, moved.poses) != key
 
 
 class _FailsOnThirdFrame:

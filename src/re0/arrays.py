@@ -118,6 +118,18 @@ def dilate_cells(grid: np.ndarray) -> np.ndarray:
     return out
 
 
+def near_cells(grid: PointGrid, flat: np.ndarray, steps: int = 1) -> np.ndarray:
+    """(cells,) bool over ``grid``'s flat indices: the cells ``flat`` and those within
+    ``steps`` steps (26-neighbourhood) of one. The grid needs at least ``steps`` cells of
+    padding for the neighbourhood of every point's cell to lie inside it."""
+    occupied = np.zeros(int(np.prod(grid.dims)), bool)
+    occupied[flat] = True
+    occupied = occupied.reshape(tuple(grid.dims))
+    for _ in range(steps):
+        occupied = dilate_cells(occupied)
+    return occupied.reshape(-1)
+
+
 def col_mean(x: np.ndarray) -> np.ndarray:
     """``x.mean(axis=0)`` of an (N, D) float array as one BLAS product (same strided-walk
     reason as ``col_bounds``: 0.19 against 0.013 ms on 15k points)."""

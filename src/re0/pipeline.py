@@ -259,12 +259,13 @@ def scene_superpoints(
         return cached_superpoints(points, scene.colors, config, faces=faces), "mesh segments"
     graph = cached_superpoints(points, scene.colors, config)
     if config.fused_segments and scene.frame_ids and int(graph.max(initial=-1)) + 1 == len(graph):
-        load, key = scene.load_frame, ""
+        load, refined = scene.load_frame, ""
         if poses is not None:
-            load, key = poses.loader(scene.load_frame), poses.key
+            load, refined = poses.loader(scene.load_frame), poses.key
         fused = cached_fused_segments(
-            points, scene.colors, list(scene.frame_ids), load, config, poses=key
-        )
+            points, scene.colors, list(scene.frame_ids), load, config,
+            poses=scene.poses, refined=refined,
+        )  # fmt: skip
         if fused is not None:
             return fused, "tsdf segments"
     return graph, "point graph"

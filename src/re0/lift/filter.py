@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from re0.arrays import PointGrid, dilate_cells, point_grid, stable_order, unique_inverse
+from re0.arrays import PointGrid, near_cells, point_grid, stable_order, unique_inverse
 
 
 @dataclass
@@ -127,8 +127,8 @@ def fill_unassigned(
         # neighbours. So only unlabelled points next to a labelled cell can be filled
         # (a third of them on scene0378_00 at frame step 10: most were never seen), and
         # only labelled points next to those can be the nearest.
-        miss = miss[_near(grid, src)[grid.flat[miss]]]
-        src = src[_near(grid, miss)[grid.flat[src]]]
+        miss = miss[near_cells(grid, grid.flat[src])[grid.flat[miss]]]
+        src = src[near_cells(grid, grid.flat[miss])[grid.flat[src]]]
         if miss.size == 0:
             return out
     # An unbalanced, non-compact tree with 32-point leaves builds in half the time and
@@ -145,13 +145,6 @@ def fill_grid(points: np.ndarray, radius: float) -> PointGrid:
     """The cells :func:`fill_unassigned` pre-tests with: ``radius`` wide, one cell of
     padding (so the 26-neighbourhood of every occupied cell lies inside the grid)."""
     return point_grid(points, radius, pad=1)
-
-
-def _near(grid: PointGrid, members: np.ndarray) -> np.ndarray:
-    """(cells,) bool: cells holding one of the points ``members`` or next to one."""
-    occupied = np.zeros(int(np.prod(grid.dims)), bool)
-    occupied[grid.flat[members]] = True
-    return dilate_cells(occupied.reshape(tuple(grid.dims))).reshape(-1)
 
 
 def size_prior(scores: np.ndarray, n_points: np.ndarray, scale: float) -> np.ndarray:

@@ -184,15 +184,19 @@ def perturb_poses(scene: Scene, degrees: float, metres: float, draw: int = 0) ->
     frame: a rotation about a random axis by an angle of standard deviation ``degrees``
     and a translation of standard deviation ``metres`` per axis, drawn from the frame id
     and ``draw`` (the same poses on every read). Images and depth are left as they are:
-    the registration error of a real scan, for benchmarks and tests."""
+    the registration error of a real scan, for benchmarks and tests. ``Scene.poses``,
+    when listed, are moved the same way."""
     load = scene.load_frame
+
+    def moved(fid: int, pose: np.ndarray) -> np.ndarray:
+        return pose @ random_motion(np.random.default_rng([draw, fid]), degrees, metres)
 
     def load_perturbed(fid: int) -> Frame:
         frame = load(fid)
-        motion = random_motion(np.random.default_rng([draw, fid]), degrees, metres)
-        return dataclasses.replace(frame, pose=frame.pose @ motion)
+        return dataclasses.replace(frame, pose=moved(fid, frame.pose))
 
-    return dataclasses.replace(scene, load_frame=load_perturbed)
+    poses = None if scene.poses is None else {f: moved(f, p) for f, p in scene.poses.items()}
+    return dataclasses.replace(scene, load_frame=load_perturbed, poses=poses)
 
 
 def random_motion(rng: np.random.Generator, degrees: float, metres: float) -> np.ndarray:

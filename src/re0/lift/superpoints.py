@@ -343,19 +343,21 @@ def fused_key(
     colors: np.ndarray,
     frame_ids: list[int],
     config: SuperpointConfig,
-    poses: str = "",
+    poses: dict[int, np.ndarray] | None = None,
+    refined: str = "",
 ) -> str:
-    """Content hash of a cloud, the frames its TSDF is fused from (by id: the cloud's bytes
-    stand for the scan), the TSDF settings and ``poses`` (what the frames' poses are:
-    "" = the scan's own, else the settings of the refinement that made them)."""
+    """Content hash of a cloud, the frames its TSDF is fused from, the TSDF settings, the
+    scan's ``poses`` of those frames (:attr:`Scene.poses`; None = unknown, the frame ids
+    alone then stand for them) and ``refined`` ("" = the scan's poses are fused, else the
+    settings of the refinement that moved them)."""
     h = _content_hash(np.asarray(points, np.float32), np.asarray(colors, np.uint8))
     c = config
     settings: tuple[float, ...] = (c.fused_voxel, c.fused_truncation, c.fused_band, c.fused_k)
     settings += (c.fused_max_distance, c.fused_max_color_diff)
     frames = tsdf_frames(frame_ids, c)
-    h.update(repr(("tsdf", _TSDF_VERSION, frames, settings)).encode())
-    if poses:  # the scan's own poses keep the keys they had before this argument
-        h.update(repr(("poses", poses)).encode())
+    h.update(repr(("tsdf", _TSDF_VERSION, frames, settings, refined)).encode())
+    if poses is not None:  # edited pose files, a benchmark's perturbation: a new entry
+        h.update(np.stack([np.asarray(poses[f], np.float64) for f in frames]).tobytes())
     return h.hexdigest()
 
 
@@ -376,12 +378,13 @@ def cached_fused_segments(
     load_frame: Callable[[int], Frame],
     config: SuperpointConfig,
     cache_dir: Path | str | None = None,
-    poses: str = "",
+    poses: dict[int, np.ndarray] | None = None,
+    refined: str = "",
 ) -> np.ndarray | None:
     """:func:`re0.lift.tsdf.fused_segments` of the cloud and the frames
     :func:`tsdf_frames` picks from ``frame_ids`` (read with ``load_frame`` only on a cache
     miss), through the on-disk cache when ``config.cache``; None when no mesh can be made
-    (not cached: that test is quick). ``poses``: see :func:`fused_key`."""
+    (not cached: that test is quick). ``poses``, ``refined``: see :func:`fused_key`."""
     from re0.lift.tsdf import fused_segments
 
     def build() -> np.ndarray | None:
@@ -395,7 +398,10 @@ def cached_fused_segments(
     if not config.cache:
         return build()
     return _through_cache(
-        fused_key(points, colors, frame_ids, config, poses), len(points), build, cache_dir
+        fused_key(points, colors, frame_ids, config, poses, refined),
+        len(points),
+        build,
+        cache_dir,
     )
 
 
@@ -437,10 +443,12 @@ def cached_superpoints(
 
     if not config.cache:
         return build()
-    key = mesh_key(points, mesh, config) if mesh is not None else None
-    seg = _through_cache(
-        key or superpoint_key(points, colors, config), len(points), build, cache_dir
+    key = (
+        mesh_key(points, mesh, config)
+        if mesh is not None
+        else superpoint_key(points, colors, config)
     )
+    seg = _through_cache(key, len(points), build, cache_dir)
     assert seg is not None  # build() always gives segments
     return seg
 

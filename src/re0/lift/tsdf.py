@@ -23,7 +23,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from re0.arrays import PointGrid, dilate_cells, point_grid
+from re0.arrays import PointGrid, near_cells, point_grid
 from re0.scene.types import Frame
 
 
@@ -31,12 +31,7 @@ def band_cells(grid: PointGrid, band: int) -> np.ndarray:
     """Flat indices of the cells of ``grid`` (a cloud's :func:`re0.arrays.point_grid`,
     padded by more than ``band``) within ``band`` steps (26-neighbourhood) of a cell
     holding a point."""
-    occupied = np.zeros(int(np.prod(grid.dims)), bool)
-    occupied[grid.flat] = True
-    occupied = occupied.reshape(tuple(grid.dims))
-    for _ in range(band):
-        occupied = dilate_cells(occupied)
-    return np.flatnonzero(occupied.ravel())
+    return np.flatnonzero(near_cells(grid, grid.flat, band))
 
 
 def integrate(

@@ -322,6 +322,7 @@ def _build(listing: _Listing, cfg: ReadConfig, cameras: Cameras, depth_scale: fl
         frame_ids=list(kept),
         load_frame=load,
         skipped=skipped,
+        poses={fid: e.pose for fid, e in kept.items()},
     )
 
 

@@ -492,6 +492,7 @@ def read_scannet(
         load_frame=load,
         skipped=skipped,
         faces=faces,
+        poses={fid: pose_cache[fid] for fid in kept},
     )
 
 

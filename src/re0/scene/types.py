@@ -118,6 +118,10 @@ class Scene:
         The triangles when the cloud is a mesh's vertices (ScanNet's
         ``*_vh_clean_2.ply``): its superpoints are then ScanNet's own segmentation
         (``re0.lift.mesh_segments``). None for a point cloud.
+    poses : dict or None
+        Frame id -> the camera-to-world pose ``load_frame`` gives that frame, for the
+        readers that list the poses up front (so caches can key on them without reading
+        a frame); None when unknown.
     """
 
     name: str
@@ -128,6 +132,7 @@ class Scene:
     load_frame: Callable[[int], Frame]
     skipped: dict[int, str] = field(default_factory=dict)
     faces: np.ndarray | None = None
+    poses: dict[int, np.ndarray] | None = None
 
     @property
     def n_points(self) -> int:
