@@ -394,12 +394,7 @@ def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
     assert on.stats.prompts > base.stats.prompts
     for lab in out:
         assert lab.shape == (240, 320) and len(np.unique(lab)) >= 4
-    # The consensus rule (off by default) runs on the same frames and adds masks there.
-    cons = sam.SamProvider(sam.SamConfig(consensus_votes=4))
-    with_cons = cons.predict_batch(frames)
-    assert cons.cache_key() != base.cache_key()
     base_out = base.predict_batch(frames)
-    assert sum(len(np.unique(x)) for x in with_cons) > sum(len(np.unique(x)) for x in base_out)
     # A looser stability test for gap prompts takes the floors' soft tokens (more pixels
     # labelled); cutting those at their confident core takes fewer pixels, not fewer masks.
     loose_p = sam.SamProvider(sam.SamConfig(gap_stability_thresh=0.6))
@@ -408,19 +403,3 @@ def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
     assert len({loose_p.cache_key(), core_p.cache_key(), base.cache_key()}) == 3
     area = [sum(int((x > 0).sum()) for x in out) for out in (base_out, core, loose)]
     assert area[0] < area[1] < area[2]
-
-
-def test_consensus_picks_masks_many_prompts_agree_on() -> None:
-    """Five prompts return (nearly) the same shelf mask, two return another: with 4
-    votes only the shelf is taken, by its best-scored member."""
-    shelf = np.zeros((20, 30), bool)
-    shelf[2:18, 2:20] = True
-    other = np.zeros((20, 30), bool)
-    other[5:10, 22:28] = True
-    masks = [shelf.copy() for _ in range(5)] + [other, other]
-    masks[1][2, 2:6] = False  # slightly different, still the same mask
-    scores = np.array([0.3, 0.5, 0.2, 0.4, 0.1, 0.9, 0.9])
-    picks = sam_rules.consensus_picks(np.stack(masks), scores, 4, 0.8)
-    assert picks.tolist() == [1]
-    assert sam_rules.consensus_picks(np.stack(masks), scores, 2, 0.8).tolist() == [5, 1]
-    assert sam_rules.consensus_picks(np.stack(masks[:3]), scores[:3], 4, 0.8).size == 0

@@ -44,7 +44,6 @@ from PIL import Image
 from re0.masks.sam_decoder import build_window_decoder
 from re0.masks.sam_rules import (
     clean_mask,
-    consensus_picks,
     covers,
     distinct_part_tokens,
     gap_points,
@@ -110,19 +109,6 @@ class SamConfig:
         points. 0 = off.
     gap_min_frac : float
         See ``gap_prompts``.
-    consensus_votes : int
-        A large token that fails the thresholds is still taken when at least this many
-        grid prompts return it (mask IoU >= ``consensus_iou`` with each other, predicted
-        IoU >= ``consensus_min_iou`` each): a bookshelf full of books, whose whole-shelf
-        token is unstable from any one point but the same from many. The member with the
-        highest predicted IoU x stability stands for them. 0 = off, the default: at 4
-        votes the bookshelves of scene0378_00 come out whole, but the agreed masks also
-        join objects with what is around them (3D AP on scene0470_00 0.422 -> 0.366,
-        seed 0 0.526 -> 0.396; docs/masks.md).
-    consensus_iou : float
-        See ``consensus_votes``.
-    consensus_min_iou : float
-        See ``consensus_votes``.
     gap_stability_thresh : float
         The stability threshold for those prompts. Large textured surfaces (a floor)
         get confident tokens (predicted IoU 0.85-0.95) of stability 0.5-0.8; 0.6 here
@@ -203,9 +189,6 @@ class SamConfig:
     gap_min_frac: float = 0.01
     gap_stability_thresh: float = 0.9
     gap_core_offset: float = 0.0
-    consensus_votes: int = 0
-    consensus_iou: float = 0.8
-    consensus_min_iou: float = 0.6
     pred_iou_thresh: float = 0.8
     stability_score_thresh: float = 0.9
     stability_score_offset: float = 1.0
@@ -239,7 +222,6 @@ OPTIONAL_RULES: dict[str, tuple[str, ...]] = {
     "part_keep_color_dist": ("part_keep_max_share",),
     "skip_color_dist": ("skip_color_granularity",),
     "gap_prompts": ("gap_min_frac", "gap_stability_thresh"),
-    "consensus_votes": ("consensus_iou", "consensus_min_iou"),
     "gap_core_offset": (),
 }
 
@@ -421,7 +403,7 @@ class SamProvider:
         """Of SAM's three multimask tokens per prompt: stability scores ``(n, 3)``, the
         low-res masks inside the frame's part of the window ``(n, 3, a, b)`` and the
         share of the frame each covers ``(n, 3)``. Computed once per decoder call and
-        shared by token selection, the consensus candidates and the kept masks' scores."""
+        shared by token selection and the kept masks' scores."""
         cfg = self.config
         multi = logits[:, 1:]
         stab = stability_scores(multi, cfg.mask_threshold, cfg.stability_score_offset)
@@ -468,33 +450,6 @@ class SamProvider:
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1
 
-    def _candidates(
-        self,
-        iou: np.ndarray,
-        stats: tuple[np.ndarray, np.ndarray, np.ndarray],
-        sel: np.ndarray,
-        tok: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per prompt, its largest token that failed the thresholds but is larger than the
-        token taken (or none was), has predicted IoU >= ``consensus_min_iou`` and a size
-        within ``min_mask_frac`` .. ``max_mask_frac``: (prompt rows, tokens 1..3, scores)."""
-        cfg = self.config
-        stab, _, frac = stats
-        strict = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
-        taken = np.zeros(len(iou), np.int64)  # 0 = none, else token 1..3
-        taken[sel] = tok
-        cand = (
-            ~strict
-            & (iou[:, 1:] >= cfg.consensus_min_iou)
-            & (frac >= cfg.min_mask_frac)
-            & (frac <= cfg.max_mask_frac)
-            & (np.arange(1, 4)[None, :] > taken[:, None])
-        )
-        best = np.argmax(np.where(cand, np.arange(1, 4)[None, :], 0), axis=1)
-        rows = np.flatnonzero(cand[np.arange(len(best)), best])
-        t = best[rows]
-        return rows, t + 1, iou[rows, t + 1] * stab[rows, t]
-
     def _masks_for_tile(self, emb: np.ndarray, color: np.ndarray, lay: TileLayout) -> np.ndarray:
         import time
 
@@ -527,9 +482,6 @@ class SamProvider:
         kept_scores: list[float] = []
         painted = np.zeros(shape, dtype=bool)  # union of the accepted masks
 
-        cand_logits: list[np.ndarray] = []  # failing large tokens, for the consensus
-        cand_scores: list[float] = []
-
         def keep(up: np.ndarray, score: float) -> int:
             """Clean one upsampled mask and keep it if its area is within the limits;
             returns the area (0 = not kept)."""
@@ -551,10 +503,6 @@ class SamProvider:
             t0 = time.perf_counter()
             stats = self._token_stats(logits, lay)
             sel, tok = self._select(iou, stats, color_lr, fine, stability)
-            if cfg.consensus_votes > 0 and stability is None:
-                rows, ctok, cscore = self._candidates(iou, stats, sel, tok)
-                cand_logits.extend(logits[rows, ctok])
-                cand_scores.extend(cscore.tolist())
             new: list[tuple[np.ndarray, int]] = []
             if len(sel):
                 cut = np.full((len(sel), 1, 1), cfg.mask_threshold, np.float32)
@@ -581,20 +529,6 @@ class SamProvider:
             if cfg.skip_covered:
                 # Points inside an accepted mask would mostly re-find it.
                 pending &= ~covered
-        if cfg.consensus_votes > 0 and cand_logits:
-            t0 = time.perf_counter()
-            cl = np.stack(cand_logits)
-            for i in consensus_picks(
-                cl[:, : lay.low_res[0], : lay.low_res[1]] > cfg.mask_threshold,
-                np.asarray(cand_scores),
-                cfg.consensus_votes,
-                cfg.consensus_iou,
-            ):
-                keep(
-                    upsample_logits(cl[i : i + 1], shape, lay)[0] > cfg.mask_threshold,
-                    cand_scores[i],
-                )
-            self.stats.post_s += time.perf_counter() - t0
         if cfg.gap_prompts > 0:
             # Regions no mask reached (between grid points, or where every token
             # failed): one more prompt at the heart of each large one.

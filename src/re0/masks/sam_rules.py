@@ -1,7 +1,7 @@
 """Mask rules of the ``sam`` provider: token stability, mask cleaning, overlaps,
-painting, the colour tests (two touching objects, an object on a surface), prompt
-consensus, gap prompts, and the final dedup / parts / paint of one frame's masks (pure
-functions over mask arrays; thresholds come from :class:`re0.masks.sam.SamConfig`)."""
+painting, the colour tests (two touching objects, an object on a surface), gap prompts,
+and the final dedup / parts / paint of one frame's masks (pure functions over mask
+arrays; thresholds come from :class:`re0.masks.sam.SamConfig`)."""
 
 from __future__ import annotations
 
@@ -136,40 +136,6 @@ def distinct_part_tokens(
     dist = np.linalg.norm(mean_small - mean_rest, axis=1)
     switch = has & (rest_area > 0) & (dist > min_dist)
     return np.where(switch, small, largest)
-
-
-def consensus_picks(
-    masks: np.ndarray, scores: np.ndarray, min_votes: int, match_iou: float
-) -> np.ndarray:
-    """Masks that at least ``min_votes`` prompts agree on, one index per group.
-
-    Parameters
-    ----------
-    masks : (n, a, b) bool
-        Candidate tokens (one per prompt) on the decoder's low-resolution grid.
-    scores : (n,)
-        Their predicted IoU x stability; the best of a group stands for it.
-    min_votes : int
-    match_iou : float
-        Two candidates with mask IoU at least this are the same mask.
-
-    Returns
-    -------
-    (k,) int
-        Indices into ``masks``, best score first; groups do not share members.
-    """
-    n = len(masks)
-    if n < max(1, min_votes):
-        return np.zeros(0, np.int64)
-    same = mask_ious(*mask_overlaps(masks)) >= match_iou
-    picks: list[int] = []
-    free = np.ones(n, bool)
-    for i in np.argsort(-np.asarray(scores), kind="stable"):  # loop over prompts
-        group = same[i] & free
-        if free[i] and group.sum() >= min_votes:
-            picks.append(int(i))
-            free &= ~group
-    return np.asarray(picks, np.int64)
 
 
 def gap_points(painted: np.ndarray, min_frac: float, max_n: int) -> np.ndarray:
