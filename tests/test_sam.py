@@ -394,12 +394,3 @@ def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
     assert on.stats.prompts > base.stats.prompts
     for lab in out:
         assert lab.shape == (240, 320) and len(np.unique(lab)) >= 4
-    base_out = base.predict_batch(frames)
-    # A looser stability test for gap prompts takes the floors' soft tokens (more pixels
-    # labelled); cutting those at their confident core takes fewer pixels, not fewer masks.
-    loose_p = sam.SamProvider(sam.SamConfig(gap_stability_thresh=0.6))
-    core_p = sam.SamProvider(sam.SamConfig(gap_stability_thresh=0.6, gap_core_offset=1.0))
-    loose, core = loose_p.predict_batch(frames), core_p.predict_batch(frames)
-    assert len({loose_p.cache_key(), core_p.cache_key(), base.cache_key()}) == 3
-    area = [sum(int((x > 0).sum()) for x in out) for out in (base_out, core, loose)]
-    assert area[0] < area[1] < area[2]

@@ -109,18 +109,6 @@ class SamConfig:
         points. 0 = off.
     gap_min_frac : float
         See ``gap_prompts``.
-    gap_stability_thresh : float
-        The stability threshold for those prompts. Large textured surfaces (a floor)
-        get confident tokens (predicted IoU 0.85-0.95) of stability 0.5-0.8; 0.6 here
-        recovers them (2D recall +0.02-0.07) but the rough masks cost 3D AP (-0.016 on
-        average over nine scenes, docs/masks.md), so the default is the grid's 0.9.
-    gap_core_offset : float
-        A gap prompt's token accepted below the grid's stability threshold (only with a
-        lower ``gap_stability_thresh``) is cut at logits > this instead of
-        ``mask_threshold``: its confident core, without the soft border that reaches
-        over the furniture beside a floor. 0 = off, the default: at 1.0 with
-        ``gap_stability_thresh`` 0.6 it keeps that threshold's 2D recall, but 3D AP is a
-        wash (-0.005 over 16 synthetic rooms, scene0470_00 AP50 -0.024; docs/masks.md).
     pred_iou_thresh : float
         Minimum predicted IoU of a mask token (SAM AMG: 0.88).
     stability_score_thresh : float
@@ -187,8 +175,6 @@ class SamConfig:
     skip_color_granularity: str = "best"
     gap_prompts: int = 8
     gap_min_frac: float = 0.01
-    gap_stability_thresh: float = 0.9
-    gap_core_offset: float = 0.0
     pred_iou_thresh: float = 0.8
     stability_score_thresh: float = 0.9
     stability_score_offset: float = 1.0
@@ -221,8 +207,7 @@ OPTIONAL_RULES: dict[str, tuple[str, ...]] = {
     "part_color_dist": (),
     "part_keep_color_dist": ("part_keep_max_share",),
     "skip_color_dist": ("skip_color_granularity",),
-    "gap_prompts": ("gap_min_frac", "gap_stability_thresh"),
-    "gap_core_offset": (),
+    "gap_prompts": ("gap_min_frac",),
 }
 
 
@@ -417,7 +402,6 @@ class SamProvider:
         stats: tuple[np.ndarray, np.ndarray, np.ndarray],
         color_lr: np.ndarray | None = None,
         fine: np.ndarray | None = None,
-        stability: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pick one mask token per prompt; returns (index into prompts, token) of accepted.
 
@@ -430,8 +414,7 @@ class SamProvider:
         """
         cfg = self.config
         stab, valid, frac = stats
-        min_stab = cfg.stability_score_thresh if stability is None else stability
-        ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= min_stab)
+        ok = (iou[:, 1:] >= cfg.pred_iou_thresh) & (stab >= cfg.stability_score_thresh)
         ok &= frac <= cfg.max_mask_frac
         if cfg.granularity == "largest":
             # Last passing token = largest granularity.
@@ -494,22 +477,16 @@ class SamProvider:
             painted[m] = True
             return area
 
-        def accept(
-            xy: np.ndarray, fine: np.ndarray | None, stability: float | None = None
-        ) -> list[tuple[np.ndarray, int]]:
+        def accept(xy: np.ndarray, fine: np.ndarray | None) -> list[tuple[np.ndarray, int]]:
             """Decode prompts at frame pixels ``xy``; keep the masks accepted and return
             them with their areas."""
             logits, iou = self._decode(window, grid, to_input_coords(xy, lay))
             t0 = time.perf_counter()
             stats = self._token_stats(logits, lay)
-            sel, tok = self._select(iou, stats, color_lr, fine, stability)
+            sel, tok = self._select(iou, stats, color_lr, fine)
             new: list[tuple[np.ndarray, int]] = []
             if len(sel):
-                cut = np.full((len(sel), 1, 1), cfg.mask_threshold, np.float32)
-                if stability is not None and cfg.gap_core_offset > 0:
-                    soft = stats[0][sel, tok - 1] < cfg.stability_score_thresh
-                    cut[soft] = cfg.gap_core_offset
-                up = upsample_logits(logits[sel, tok], shape, lay) > cut
+                up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
                 score = iou[sel, tok] * stats[0][sel, tok - 1]
                 for j in range(len(sel)):
                     if area := keep(up[j], float(score[j])):
@@ -534,7 +511,7 @@ class SamProvider:
             # failed): one more prompt at the heart of each large one.
             gaps = gap_points(painted, cfg.gap_min_frac, cfg.gap_prompts)
             if len(gaps):
-                accept(gaps, None, cfg.gap_stability_thresh)
+                accept(gaps, None)
         t0 = time.perf_counter()
         labels = resolve_masks(kept_masks, kept_scores, color, self.config, min_mask)
         self.stats.post_s += time.perf_counter() - t0
