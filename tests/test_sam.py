@@ -350,22 +350,6 @@ def test_resolve_keeps_an_object_on_a_surface_but_drops_a_part() -> None:
     assert sam_rules.colour_distinct(stack, np.zeros((0, 2), int), area, color, 0.13).size == 0
 
 
-def test_covered_points_of_other_colour_are_still_prompted() -> None:
-    """A grey table mask with a red box on it: the grid point on the box is not covered
-    (it differs from the table's mean colour), the point on bare table is."""
-    h, w = 40, 60
-    color = np.full((h, w, 3), 120, np.uint8)
-    table = np.zeros((h, w), bool)
-    table[5:35, 5:55] = True
-    color[10:20, 10:20] = (200, 30, 30)  # the box, inside the table mask
-    px = np.array([15, 40, 58])
-    py = np.array([15, 25, 2])  # on the box, on bare table, outside the table
-    rgb = sam_rules.point_colours(color, px, py)
-    np.testing.assert_allclose(rgb[1], 120 / 255, atol=1e-6)
-    assert sam_rules.covers(table, px, py, color, rgb, 0.13).tolist() == [False, True, False]
-    assert sam_rules.covers(table, px, py, color, None, 0.13).tolist() == [True, True, False]
-
-
 def test_gap_points_at_the_heart_of_uncovered_regions() -> None:
     painted = np.ones((40, 60), bool)
     painted[5:25, 5:25] = False  # a 20 x 20 hole: centre (15, 15)
@@ -381,16 +365,13 @@ def test_gap_points_at_the_heart_of_uncovered_regions() -> None:
 
 
 def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
-    """Gap prompts and the colour-aware skip each add prompts to the same grid pass."""
+    """Gap prompts add prompts to the same grid pass, and a key of their own."""
     frames = [_frame(i) for i in (0, 60)]
     no_gaps = sam.SamProvider(sam.SamConfig(gap_prompts=0))
     no_gaps.predict_batch(frames)
     base = sam.SamProvider()
-    base.predict_batch(frames)
+    out = base.predict_batch(frames)
     assert base.stats.prompts > no_gaps.stats.prompts  # office frames have gaps
-    on = sam.SamProvider(sam.SamConfig(skip_color_dist=0.13))
-    out = on.predict_batch(frames)
-    assert len({on.cache_key(), base.cache_key(), no_gaps.cache_key()}) == 3
-    assert on.stats.prompts > base.stats.prompts
+    assert base.cache_key() != no_gaps.cache_key()
     for lab in out:
         assert lab.shape == (240, 320) and len(np.unique(lab)) >= 4

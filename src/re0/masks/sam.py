@@ -44,10 +44,8 @@ from PIL import Image
 from re0.masks.sam_decoder import build_window_decoder
 from re0.masks.sam_rules import (
     clean_mask,
-    covers,
     distinct_part_tokens,
     gap_points,
-    point_colours,
     resolve_masks,
     stability_scores,
 )
@@ -92,16 +90,6 @@ class SamConfig:
         skipped, so smaller chunks skip more but batch less.
     skip_covered : bool
         Skip grid points that already lie inside an accepted mask.
-    skip_color_dist : float
-        ...but still prompt a covered point whose colour (mean of the 5 x 5 pixels
-        around it) differs from the covering mask's mean colour by more than this (RGB
-        distance, 0..1 per channel): it lies on an object on that mask (a box on a
-        table), which the table's prompt never returns on its own. 0 = skip every
-        covered point.
-    skip_color_granularity : str
-        The token taken for such a prompt: ``"best"`` (highest predicted IoU) or as
-        ``granularity``. The largest token of a point on a box on a table tends to be
-        both boxes, or the box and the table.
     gap_prompts : int
         After the grid, at most this many extra prompts, one in each region of at
         least ``gap_min_frac`` of the frame that no accepted mask covers (at the point
@@ -171,8 +159,6 @@ class SamConfig:
     grid: tuple[int, int] = (7, 9)
     chunk: int = 20
     skip_covered: bool = True
-    skip_color_dist: float = 0.0
-    skip_color_granularity: str = "best"
     gap_prompts: int = 8
     gap_min_frac: float = 0.01
     pred_iou_thresh: float = 0.8
@@ -196,9 +182,8 @@ class SamConfig:
             th, tw = self.tile_size
             if th % PATCH or tw % PATCH or not (0 < th <= INPUT_SIZE and 0 < tw <= INPUT_SIZE):
                 raise SceneError(f"sam tile_size {self.tile_size}: need multiples of 16 <= 1024")
-        for name in ("granularity", "skip_color_granularity"):
-            if getattr(self, name) not in ("largest", "best"):
-                raise SceneError(f"sam {name} {getattr(self, name)!r}: 'largest' or 'best'")
+        if self.granularity not in ("largest", "best"):
+            raise SceneError(f"sam granularity {self.granularity!r}: 'largest' or 'best'")
 
 
 #: Rules added after the first cache entries were written: switch field -> the fields it
@@ -206,7 +191,6 @@ class SamConfig:
 OPTIONAL_RULES: dict[str, tuple[str, ...]] = {
     "part_color_dist": (),
     "part_keep_color_dist": ("part_keep_max_share",),
-    "skip_color_dist": ("skip_color_granularity",),
     "gap_prompts": ("gap_min_frac",),
 }
 
@@ -401,7 +385,6 @@ class SamProvider:
         iou: np.ndarray,
         stats: tuple[np.ndarray, np.ndarray, np.ndarray],
         color_lr: np.ndarray | None = None,
-        fine: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pick one mask token per prompt; returns (index into prompts, token) of accepted.
 
@@ -424,11 +407,6 @@ class SamProvider:
         best = np.argmax(rank, axis=1)
         if cfg.granularity == "largest" and cfg.part_color_dist > 0 and color_lr is not None:
             best = distinct_part_tokens(valid, ok, best, color_lr, cfg.part_color_dist)
-        if fine is not None and fine.any() and cfg.skip_color_granularity == "best":
-            # Prompts on an object lying on a kept mask: the best token, not the
-            # largest (which tends to take the neighbouring box or the table too).
-            by_iou = np.argmax(np.where(ok, iou[:, 1:] + 1.0, 0.0), axis=1)
-            best = np.where(fine, by_iou, best)
         keep = ok[np.arange(len(best)), best]
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1
@@ -455,9 +433,7 @@ class SamProvider:
         pending = np.ones(len(points), dtype=bool)
         px = np.clip(points[:, 0].astype(np.int64), 0, w - 1)
         py = np.clip(points[:, 1].astype(np.int64), 0, h - 1)
-        point_rgb = point_colours(color, px, py) if cfg.skip_color_dist > 0 else None
-        covered = np.zeros(len(points), dtype=bool)
-        inside = np.zeros(len(points), dtype=bool)  # inside a host-sized kept mask
+        covered = np.zeros(len(points), dtype=bool)  # inside a host-sized kept mask
         min_region = int(round(cfg.min_region_frac * h * w))
         min_mask = int(round(cfg.min_mask_frac * h * w))
         max_mask = cfg.max_mask_frac * h * w
@@ -477,13 +453,13 @@ class SamProvider:
             painted[m] = True
             return area
 
-        def accept(xy: np.ndarray, fine: np.ndarray | None) -> list[tuple[np.ndarray, int]]:
+        def accept(xy: np.ndarray) -> list[tuple[np.ndarray, int]]:
             """Decode prompts at frame pixels ``xy``; keep the masks accepted and return
             them with their areas."""
             logits, iou = self._decode(window, grid, to_input_coords(xy, lay))
             t0 = time.perf_counter()
             stats = self._token_stats(logits, lay)
-            sel, tok = self._select(iou, stats, color_lr, fine)
+            sel, tok = self._select(iou, stats, color_lr)
             new: list[tuple[np.ndarray, int]] = []
             if len(sel):
                 up = upsample_logits(logits[sel, tok], shape, lay) > cfg.mask_threshold
@@ -497,12 +473,9 @@ class SamProvider:
         while pending.any():
             todo = np.nonzero(pending)[0][: cfg.chunk]
             pending[todo] = False
-            # Inside a kept mask but of another colour: an object lying on it.
-            fine = (inside & ~covered)[todo] if cfg.skip_color_dist > 0 else None
-            for m, area in accept(points[todo], fine):
+            for m, area in accept(points[todo]):
                 if area <= cfg.part_max_frac * h * w:
-                    inside |= m[py, px]
-                    covered |= covers(m, px, py, color, point_rgb, cfg.skip_color_dist)
+                    covered |= m[py, px]
             if cfg.skip_covered:
                 # Points inside an accepted mask would mostly re-find it.
                 pending &= ~covered
@@ -511,7 +484,7 @@ class SamProvider:
             # failed): one more prompt at the heart of each large one.
             gaps = gap_points(painted, cfg.gap_min_frac, cfg.gap_prompts)
             if len(gaps):
-                accept(gaps, None)
+                accept(gaps)
         t0 = time.perf_counter()
         labels = resolve_masks(kept_masks, kept_scores, color, self.config, min_mask)
         self.stats.post_s += time.perf_counter() - t0

@@ -160,42 +160,6 @@ def gap_points(painted: np.ndarray, min_frac: float, max_n: int) -> np.ndarray:
     return (pos[:, ::-1] + 0.5).astype(np.float32)  # (row, col) -> pixel-centre (x, y)
 
 
-def point_colours(color: np.ndarray, px: np.ndarray, py: np.ndarray, r: int = 2) -> np.ndarray:
-    """Mean colour (0..1) of the ``(2r+1)^2`` pixels around each point, ``(n, 3)``.
-
-    A window rather than one pixel, so that texture and noise do not decide whether a
-    grid point differs from the mask it lies in.
-    """
-    h, w = color.shape[:2]
-    off = np.arange(-r, r + 1)
-    ys = np.clip(py[:, None, None] + off[None, :, None], 0, h - 1)
-    xs = np.clip(px[:, None, None] + off[None, None, :], 0, w - 1)
-    win = color[ys, xs].astype(np.float32) / 255.0  # (n, 2r+1, 2r+1, 3)
-    return win.reshape(len(px), -1, 3).mean(axis=1)
-
-
-def covers(
-    mask: np.ndarray,
-    px: np.ndarray,
-    py: np.ndarray,
-    color: np.ndarray,
-    point_rgb: np.ndarray | None,
-    min_dist: float,
-) -> np.ndarray:
-    """Which grid points an accepted mask covers, so that they need no prompt.
-
-    A point inside the mask is covered unless its colour (``point_rgb``, from
-    :func:`point_colours`) differs from the mask's mean colour by more than ``min_dist``:
-    such a point lies on another object resting on the mask. ``point_rgb=None``: every
-    point inside is covered.
-    """
-    inside = mask[py, px]
-    if point_rgb is None or not inside.any():
-        return inside
-    mean = color[mask].astype(np.float32).mean(axis=0) / 255.0
-    return inside & (np.linalg.norm(point_rgb - mean, axis=1) <= min_dist)
-
-
 def colour_distinct(
     masks: np.ndarray, pairs: np.ndarray, area: np.ndarray, color: np.ndarray, min_dist: float
 ) -> np.ndarray:
