@@ -14,8 +14,7 @@ truth by nearest point; :func:`fused_scene`). Every scene runs each variant on t
 superpoint smoothing), ``re0-graph`` (a mesh's superpoints from the point graph instead
 of ScanNet's mesh segmentation), ``re0-nofused`` (no TSDF superpoints on a cloud too
 rough for the graph), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorners``
-(no corner split), ``re0-offplane`` (with the per-frame off-plane split, off by
-default), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
+(no corner split), ``re0-nosize`` (no size prior on the scores), ``re0-noplanes`` (no
 planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-parts``
 (with the part penalty on the instance scores, off by default), ``re0-novis`` (no
 visibility weight), ``re0-noneighbours`` (no neighbour penalty), ``re0-oldscores``
@@ -97,9 +96,10 @@ def fused_scene(base: str) -> Path | None:
 
     from re0.evaluate.scannet import read_gt
     from re0.lift.registration import random_motion
+    from re0.scene.config import ReadConfig
     from re0.scene.ply import read_ply, write_ply
     from re0.scene.readers import read_scene
-    from re0.scene.scannet import ReadConfig, find_point_cloud
+    from re0.scene.scannet import find_point_cloud
 
     src = scene_dir(base)
     if src is None:
@@ -168,7 +168,6 @@ VARIANTS = {
     "re0-poses": ("re0", {"registration.enabled": True}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nocorners": ("re0", {"hygiene.split_corners": False}),
-    "re0-offplane": ("re0", {"hygiene.split_off_plane": True}),
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
     "re0-noplanes": ("re0", {"planes.enabled": False}),
     "re0-nounions": ("re0", {"unions.enabled": False}),
@@ -196,7 +195,8 @@ def run(
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.lift.unions import union_masks
     from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
 
     method, fields = VARIANTS[variant]
     cfg = SegmentConfig(method=method)

@@ -108,36 +108,6 @@ def test_small_faces_and_single_planes_are_kept() -> None:
     assert (split_at_corners(lab, depth, k, off) == lab).all()
 
 
-def test_off_plane_split_cuts_what_stands_in_front_of_a_planar_mask() -> None:
-    # A wall 3 m away (4.8 x 3.6 m in view) under one mask, with a box 0.2 m in front of
-    # it (too shallow for a depth seam at that range) and a recess 0.2 m behind it.
-    depth = np.full((60, 80), 3.0, np.float32)
-    depth[20:40, 30:50] = 2.8
-    depth[45:55, 5:15] = 3.2
-    lab = np.ones((60, 80), np.int32)
-    k = Intrinsics(fx=50.0, fy=50.0, cx=40.0, cy=30.0, width=80, height=60)
-    assert (split_at_depth_seams(lab, depth, CFG) == lab).all()  # no seam to cut
-    assert (clean_labels(lab, depth, k, CFG) == lab).all()  # off by default
-    cfg = HygieneConfig(split_off_plane=True)
-    out = clean_labels(lab, depth, k, cfg)
-    assert (out[20:40, 30:50] == 2).all()  # the box: a mask of its own
-    assert (out[depth == 3.0] == 1).all() and (out[45:55, 5:15] == 1).all()  # behind: kept
-
-
-def test_off_plane_split_leaves_non_planar_and_small_masks() -> None:
-    rng = np.random.default_rng(0)
-    depth = (2.0 + rng.uniform(0, 1.0, (60, 80))).astype(np.float32)  # no plane
-    lab = np.ones((60, 80), np.int32)
-    k = Intrinsics(fx=50.0, fy=50.0, cx=40.0, cy=30.0, width=80, height=60)
-    cfg = HygieneConfig(split_off_plane=True, split_depth_edges=False, split_corners=False)
-    assert (clean_labels(lab, depth, k, cfg) == lab).all()
-    flat = np.full((60, 80), 3.0, np.float32)
-    flat[0:3, 0:3] = 2.5  # in front, but a mask of 9 px is under plane_min_frac
-    small = np.zeros((60, 80), np.int32)
-    small[0:6, 0:6] = 4
-    assert (clean_labels(small, flat, k, cfg) == small).all()
-
-
 def test_a_strip_of_the_next_wall_is_split_beside_a_whole_wall() -> None:
     # The mask holds the left wall and a strip of the right one, 20 px wide: under
     # corner_min_extent (0.8 m) along that wall, but tall.

@@ -14,9 +14,6 @@ different orientation, each spanning ``corner_min_extent`` along both of its in-
 axes (so walls, floors, a bed's top, not a cabinet's front and side or a chair's seat
 and back), it is split into them (:func:`split_at_corners`); beside such a piece, a strip
 of the next wall needs less (``corner_second_extent``, ``corner_second_length``).
-
-Off by default, measured and kept as an option: :func:`split_off_plane` cuts what stands
-in front of a planar mask (a box in a table top's mask), docs/quality.md.
 """
 
 from __future__ import annotations
@@ -81,26 +78,6 @@ class HygieneConfig:
 
     corner_stride: int = 4
     """The corner test runs on every this-many-th pixel in each direction (speed)."""
-
-    split_off_plane: bool = False
-    """Cut what stands out of a planar mask toward the camera: a chair a floor mask ran
-    over, a box in a table-top mask (per frame what ``lift.planes`` does per instance)."""
-
-    plane_min_frac: float = 0.05
-    """Only masks covering at least this share of the frame are examined."""
-
-    plane_inlier_dist: float = 0.03
-    """Metres: a pixel within this of the mask's plane is on it."""
-
-    plane_min_inlier: float = 0.6
-    """The mask is planar when at least this share of its pixels is on its plane..."""
-
-    plane_min_extent: float = 0.8
-    """...and those span at least this (m, 5-95 % range) along both in-plane axes."""
-
-    plane_detach_dist: float = 0.06
-    """Metres: pixels farther than this off the plane on the camera's side are cut off;
-    their connected pieces of ``min_piece_frac`` become masks, smaller ones are cleared."""
 
 
 def depth_seams(depth: np.ndarray, config: HygieneConfig) -> np.ndarray:
@@ -344,71 +321,8 @@ def split_at_corners(
     return out
 
 
-def split_off_plane(
-    labels: np.ndarray, depth: np.ndarray, k: Intrinsics, config: HygieneConfig
-) -> np.ndarray:
-    """Cut off what stands out of planar masks on the camera's side.
-
-    A mask covering ``plane_min_frac`` of the frame whose back-projected pixels are
-    mostly one plane (``plane_min_inlier`` within ``plane_inlier_dist``, spanning
-    ``plane_min_extent`` both ways: a floor, a wall, a table top) loses its pixels more
-    than ``plane_detach_dist`` in front of that plane. Their 4-connected pieces of at
-    least ``min_piece_frac`` of the frame become masks of their own, smaller ones are
-    cleared. A table's legs lie behind its top and stay.
-    """
-    from re0.lift.planes import PlaneConfig, fit_plane, plane_extent
-
-    lab = np.asarray(labels, dtype=np.int32)
-    if not config.split_off_plane or not (lab > 0).any():
-        return lab
-    st = max(1, int(config.corner_stride))
-    area = np.bincount(lab[::st, ::st].ravel())
-    big = np.flatnonzero(area >= config.plane_min_frac * lab[::st, ::st].size)
-    big = big[big > 0]
-    if big.size == 0:
-        return lab
-    z = np.asarray(depth, np.float32)
-    cam = camera_points(z, k.fx, k.fy, k.cx, k.cy)
-    pcfg = PlaneConfig(inlier_dist=config.plane_inlier_dist)
-    rng = np.random.default_rng(0)
-    out = lab.copy()
-    next_id = int(lab.max()) + 1
-    min_piece = config.min_piece_frac * lab.size
-    for m in big:  # a handful of large masks per frame
-        rows, cols = np.nonzero(lab == m)
-        ok = z[rows, cols] > 0
-        pts = cam[rows, cols].astype(np.float64)
-        sample = pts[ok][:: st * st]
-        if len(sample) < 50:
-            continue
-        n, d, inl = fit_plane(sample, pcfg, rng)
-        if (
-            inl.mean() < config.plane_min_inlier
-            or plane_extent(sample[inl], n) < config.plane_min_extent
-        ):
-            continue
-        # The camera sits at the origin: its side of the plane is where n . x - d has
-        # the sign of -d.
-        toward = (pts @ n - d) * (-1.0 if d > 0 else 1.0)
-        off = ok & (toward > config.plane_detach_dist)
-        if not off.any():
-            continue
-        img = np.zeros(lab.shape, bool)
-        img[rows[off], cols[off]] = True
-        comp, n_comp = ndimage.label(img)
-        size = np.bincount(comp.ravel())
-        fresh = np.zeros(n_comp + 1, np.int32)
-        keep = np.flatnonzero(size >= min_piece)
-        keep = keep[keep > 0]
-        fresh[keep] = next_id + np.arange(keep.size, dtype=np.int32)
-        next_id += keep.size
-        out[rows[off], cols[off]] = fresh[comp[rows[off], cols[off]]]
-    return out
-
-
 def clean_labels(
     labels: np.ndarray, depth: np.ndarray, k: Intrinsics, config: HygieneConfig
 ) -> np.ndarray:
-    """Every hygiene step on one label image: depth seams, corners, then off-plane parts."""
-    cleaned = split_at_corners(split_at_depth_seams(labels, depth, config), depth, k, config)
-    return split_off_plane(cleaned, depth, k, config)
+    """Every hygiene step on one label image: depth seams, then corners."""
+    return split_at_corners(split_at_depth_seams(labels, depth, config), depth, k, config)
