@@ -66,116 +66,96 @@ from re0.scene.types import Frame, SceneError
 
 @dataclass(frozen=True)
 class SamConfig:
-    """Every knob of the ``sam`` provider. All of them enter :meth:`cache_key`.
-
-    Attributes
-    ----------
-    encoder_path : str or None
-        Image encoder ONNX file (input 1x3x1024x1024 float32, output 1x256x64x64).
-        ``None``: the registry's ``sam-encoder`` (``re0 models --fetch``).
-    decoder_path : str or None
-        SAM prompt decoder ONNX file (SAM's ONNX export inputs: image_embeddings,
-        point_coords, point_labels, mask_input, has_mask_input, orig_im_size).
-        ``None``: the registry's ``sam-decoder``.
-    tile_size : (int, int) or None
-        Height and width (multiples of 16) of one frame's tile in the 1024 x 1024 encoder
-        input; ``1024 // h * 1024 // w`` frames share one encoder run. Frames are scaled
-        to fit the tile with their aspect kept. ``None``: SAM's preprocessing, one
-        frame per encoder run, long side 1024.
-    grid : (int, int)
-        Rows and columns of the point-prompt grid over the frame (SAM's point centres
-        ``(i + 0.5) / n``).
-    chunk : int
-        Prompts per decoder call. Points inside masks accepted by earlier chunks are
-        skipped, so smaller chunks skip more but batch less.
-    skip_covered : bool
-        Skip grid points that already lie inside an accepted mask.
-    gap_prompts : int
-        After the grid, at most this many extra prompts, one in each region of at
-        least ``gap_min_frac`` of the frame that no accepted mask covers (at the point
-        farthest from the masks): the floor between furniture, an object between grid
-        points. 0 = off.
-    gap_min_frac : float
-        See ``gap_prompts``.
-    pred_iou_thresh : float
-        Minimum predicted IoU of a mask token (SAM AMG: 0.88).
-    stability_score_thresh : float
-        Minimum stability score: area(logits > t + offset) / area(logits > t - offset)
-        on the decoder's low-resolution logits (SAM AMG: 0.95).
-    stability_score_offset : float
-        The logit offset of the stability score (SAM AMG: 1.0).
-    mask_threshold : float
-        Logit threshold of a mask pixel (SAM: 0.0).
-    granularity : str
-        ``"largest"``: per point, the largest of SAM's three multimask tokens that
-        passes both thresholds (prefers whole objects over parts: a point on a chair
-        back gives the chair); ``"best"``: the token with the highest predicted IoU.
-    mask_nms_thresh : float
-        Two masks with mask IoU above this are duplicates; the one with the higher
-        score (predicted IoU x stability) is kept. Mask IoU rather than SAM's box NMS,
-        because a chair under a desk has a box IoU near 0.7 with the desk and is not
-        a duplicate.
-    part_thresh : float
-        A mask with at least this fraction of its area inside one larger kept mask is
-        taken as a part of it and dropped (keeps chairs, shelves whole). Use 1.01 to
-        disable.
-    part_max_frac : float
-        Only masks smaller than this fraction of the frame absorb parts or mark grid
-        points as covered: a wall or floor mask must not swallow the blackboard, poster
-        or box on it (those are painted on top instead).
-    min_region_frac : float
-        Islands and holes smaller than this fraction of the frame are removed / filled
-        (SAM AMG's ``min_mask_region_area``, relative so it holds at any size).
-    min_mask_frac : float
-        Masks (and painted labels) smaller than this fraction of the frame are dropped.
-    max_mask_frac : float
-        Mask tokens larger than this fraction of the frame are rejected (whole-image
-        masks, "wall plus everything on it"); the point falls back to a finer token.
-    part_color_dist : float
-        With ``granularity="largest"``: when the largest passing token is the next
-        smaller passing token (mask IoU below 0.7 with it) plus a region whose mean
-        colour differs from the smaller token's by more than this (RGB distance, 0..1
-        per channel, on the decoder's low-resolution grid), the smaller token is taken:
-        two touching objects of different colours (two cabinets, a pillow on a bed, a
-        bag on a chair) do not become one mask. 0 = off.
-    part_keep_color_dist : float
-        A mask inside a larger kept mask (``part_thresh``) is kept all the same when its
-        mean colour differs from the rest of the larger mask by more than this (RGB
-        distance, 0..1 per channel): a box on a table, a pillow on a bed are objects on
-        it, not parts of it; painted small over large, both stay visible. 0 = off (every
-        such mask is a part).
-    part_keep_max_share : float
-        ``part_keep_color_dist`` keeps only masks at most this share of the larger
-        mask's area: objects on a surface are small next to it, while the differently
-        coloured parts of one object (bedding on a bed frame, a seat on a chair) are
-        a large share of it.
-    threads : int
-        ONNX Runtime intra-op threads (2 = both cores here).
-    """
+    """Knobs of the ``sam`` provider. All but the model paths and ``threads`` enter
+    :meth:`SamProvider.cache_key`; what each default was chosen against: docs/masks.md."""
 
     encoder_path: str | None = None
+    """Image encoder ONNX file (1x3x1024x1024 float32 in, 1x256x64x64 out). None: the
+    registry's ``sam-encoder`` (``re0 models --fetch``)."""
+
     decoder_path: str | None = None
+    """SAM prompt decoder ONNX file with the inputs of SAM's ONNX export. None: the
+    registry's ``sam-decoder``."""
+
     tile_size: tuple[int, int] | None = (336, 448)
+    """Height and width (multiples of 16) of a frame's tile in the 1024 x 1024 encoder
+    input: six 240 x 320 frames per encoder run. None: SAM's own, one frame per run."""
+
     grid: tuple[int, int] = (7, 9)
+    """Rows and columns of point prompts (SAM's cell centres); denser grids cost decoder
+    time without a consistent gain in 3D."""
+
     chunk: int = 20
+    """Prompts per decoder call. Points inside masks of earlier chunks are skipped, so
+    smaller chunks skip more but batch less."""
+
     skip_covered: bool = True
+    """Skip grid points inside an accepted mask (of at most ``part_max_frac``): they would
+    mostly find it again."""
+
     gap_prompts: int = 8
+    """After the grid, one prompt in each uncovered region of ``gap_min_frac`` (at most
+    this many, 0 = off): the floor between furniture, an object between grid points."""
+
     gap_min_frac: float = 0.01
+    """Smallest uncovered region, as a share of the frame, that gets a gap prompt."""
+
     pred_iou_thresh: float = 0.8
+    """Minimum predicted IoU of a token. Below SAM AMG's 0.88, which kept too few masks:
+    MobileSAM on upscaled frames predicts lower IoUs."""
+
     stability_score_thresh: float = 0.9
+    """Minimum stability (IoU of the token's low-res mask at logits ``t + offset`` and
+    ``t - offset``); below SAM AMG's 0.95 for the same reason."""
+
     stability_score_offset: float = 1.0
+    """Logit offset of the stability score (SAM AMG's)."""
+
     mask_threshold: float = 0.0
+    """Logit threshold of a mask pixel (SAM's)."""
+
     granularity: str = "largest"
+    """Token per prompt: the ``"largest"`` that passes (a point on a chair back gives the
+    chair), or the ``"best"`` predicted IoU (more 2D recall, but parts: worse in 3D)."""
+
     mask_nms_thresh: float = 0.7
+    """Masks with mask IoU above this are duplicates; the higher IoU x stability stays.
+    Mask IoU, not SAM's box NMS: a chair under a desk shares most of the desk's box."""
+
     part_thresh: float = 0.85
+    """A mask with this share of its area inside one larger kept mask is a part of it and
+    dropped, so chairs and shelves stay whole; 1.01 keeps parts."""
+
     part_max_frac: float = 0.3
+    """Only masks up to this share of the frame absorb parts or cover grid points, so a
+    wall or floor does not swallow the board or box on it (painted on top instead)."""
+
     min_region_frac: float = 0.001
+    """Islands and holes under this share of the frame are removed / filled (SAM AMG's
+    ``min_mask_region_area``, relative so that it holds at any frame size)."""
+
     min_mask_frac: float = 0.002
+    """Masks, and painted labels, under this share of the frame are dropped."""
+
     max_mask_frac: float = 0.8
+    """Tokens over this share of the frame fail (a wall with everything on it); the point
+    falls back to a finer token."""
+
     part_color_dist: float = 0.13
+    """With ``"largest"``: the next smaller token is taken when the larger adds a region of
+    mean RGB (0..1) further than this from it, so touching objects stay apart. 0 = off."""
+
     part_keep_color_dist: float = 0.13
+    """A part (``part_thresh``) whose mean RGB differs from the rest of its host by more
+    than this is kept as an object on it (a box on a table). 0 = off."""
+
     part_keep_max_share: float = 0.3
+    """...when it has at most this share of the host's area: objects on a surface are small
+    next to it, the coloured parts of one object (bedding on a bed) are not."""
+
     threads: int = 2
+    """ONNX Runtime intra-op threads (both cores of the reference machine); results do not
+    depend on it."""
 
     def __post_init__(self) -> None:
         if self.tile_size is not None:
