@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     from re0.masks.cache import CachedProvider
     from re0.masks.providers import make_provider
     from re0.pipeline import segment
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
     from re0.semantics.embedders import PackagedEmbedder
     from re0.semantics.fusion import FusionConfig, fuse_features, instance_crops
     from re0.semantics.labels import label_instances, query, scannet200_vocab

@@ -49,7 +49,8 @@ WORK = Path(tempfile.gettempdir()) / "re0_bench"
 def make_masks(scene_dir: Path, out: Path, frame_step: int) -> None:
     """Classical masks for every frame, written once as precomputed PNGs."""
     from re0.masks.providers import ClassicalProvider, write_label_png
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
 
     sc = read_scannet(scene_dir, ReadConfig(frame_step=frame_step, min_frames=0))
     todo = [f for f in sc.frame_ids if not (out / f"{f}.png").exists()]
@@ -67,7 +68,8 @@ def run_one(
     """Segment one scene in this process; return timings and peak memory."""
     from re0.masks.providers import make_provider
     from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
 
     base, _, extra = method.partition("+")
     cfg = SegmentConfig(method=base)

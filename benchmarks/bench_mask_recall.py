@@ -55,7 +55,8 @@ def main() -> int:
     from re0.masks.hygiene import HygieneConfig, clean_labels
     from re0.masks.providers import OracleProvider
     from re0.pipeline import predict_frames
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
 
     hyg = HygieneConfig(**parse_sets(args.hygiene))
     sets = f", sam overrides {sam_fields}" if sam_fields else ""

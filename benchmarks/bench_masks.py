@@ -95,7 +95,8 @@ def instances_in_frames(
     from re0.masks.cache import CachedProvider
     from re0.pictures import frame_instances
     from re0.pipeline import SegmentConfig, segment
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
 
     seg = SegmentConfig()
     seg.read = ReadConfig(size=size)

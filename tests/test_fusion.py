@@ -14,7 +14,8 @@ import pytest
 
 from re0.masks.providers import OracleProvider
 from re0.pipeline import segment
-from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.config import ReadConfig
+from re0.scene.scannet import read_scannet
 from re0.scene.synth import SynthConfig, write_scene
 from re0.scene.types import Intrinsics
 from re0.semantics.fusion import (

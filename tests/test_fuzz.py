@@ -16,7 +16,8 @@ from PIL import Image
 from scenes import plane_scene
 
 from re0.lift.projection import project
-from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.config import ReadConfig
+from re0.scene.scannet import read_scannet
 from re0.scene.types import Intrinsics, SceneError
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=32)

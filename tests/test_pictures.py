@@ -19,7 +19,8 @@ from re0.pictures import (
     pick_frames,
     region_marks,
 )
-from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.config import ReadConfig
+from re0.scene.scannet import read_scannet
 from re0.scene.synth import SynthConfig, generate, write_scene
 from re0.scene.types import Frame, Intrinsics
 

@@ -18,7 +18,8 @@ from re0.masks.providers import (
     write_label_png,
 )
 from re0.pipeline import SegmentConfig, segment
-from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.config import ReadConfig
+from re0.scene.scannet import read_scannet
 from re0.scene.types import SceneError
 
 

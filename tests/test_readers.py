@@ -16,17 +16,17 @@ import pytest
 from PIL import Image
 from scipy.spatial import cKDTree
 
+from re0.scene.config import ReadConfig, parse_intrinsics
 from re0.scene.ply import read_ply
 from re0.scene.readers import (
     TUM_INTRINSICS,
     ReadScene,
     detect_format,
     manifest_pose,
-    parse_intrinsics,
     read_scene,
     save_fused_cloud,
 )
-from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.scannet import read_scannet
 from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
 from re0.scene.types import Frame, SceneError
 

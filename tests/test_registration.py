@@ -22,7 +22,8 @@ from re0.lift.registration import (
 )
 from re0.masks.providers import OracleProvider
 from re0.pipeline import SegmentConfig, segment
-from re0.scene.scannet import ReadConfig, read_scannet
+from re0.scene.config import ReadConfig
+from re0.scene.scannet import read_scannet
 from re0.scene.synth import SynthConfig, write_scene
 from re0.scene.types import Scene
 

@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 from scenes import plane_scene
 
-from re0.scene.scannet import ReadConfig, frame_stride, parse_size, read_scannet
+from re0.scene.config import ReadConfig, parse_size
+from re0.scene.scannet import frame_stride, read_scannet
 from re0.scene.types import Intrinsics, SceneError
 
 

@@ -138,7 +138,8 @@ def test_pipeline_smooths_on_the_shipped_segments(tmp_path: Path) -> None:
 
     from re0.masks.providers import make_provider
     from re0.pipeline import SegmentConfig, segment
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
 
     root = plane_scene(tmp_path / "p", frames=3)
     read = ReadConfig(frame_step=1, size=(24, 32))

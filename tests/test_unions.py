@@ -167,7 +167,8 @@ def test_rescoring_only_reorders_and_unions_follow(tmp_path: Path) -> None:
     submission recomputes them)."""
     from re0.masks.providers import make_provider
     from re0.pipeline import SegmentConfig, segment
-    from re0.scene.scannet import ReadConfig, read_scannet
+    from re0.scene.config import ReadConfig
+    from re0.scene.scannet import read_scannet
     from re0.scene.synth import SynthConfig, write_scene
 
     root = tmp_path / "room"

@@ -20,17 +20,17 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.fuse import FuseConfig, fuse_point_cloud
 from re0.scene.ply import read_mesh, write_ply
 from re0.scene.scannet import (
-    ReadConfig,
     depth_to_metres,
     find_point_cloud,
     frame_stride,
@@ -76,29 +76,6 @@ _GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 Cameras = Callable[[tuple[int, int], tuple[int, int]], tuple[Intrinsics, Intrinsics]]
 """(colour (w, h), depth (w, h)) -> (colour intrinsics, depth intrinsics) at those sizes."""
-
-
-@dataclass
-class SourceConfig:
-    """Which layout a scan is read as, and the overrides every layout accepts."""
-
-    format: str = "auto"
-    """Scan layout: auto (detect from the folder), scannet, 7scenes, tum or manifest
-    (see docs/formats.md)."""
-
-    intrinsics: tuple[float, float, float, float] | None = None
-    """Colour camera FX,FY,CX,CY in pixels of the colour image, replacing the scan's
-    (needed for TUM folders whose name does not say freiburg1/2/3)."""
-
-    depth_scale: float | None = None
-    """Depth units per metre, replacing the layout's (ScanNet and 7-Scenes 1000, TUM
-    5000, manifest: its depth_scale field)."""
-
-    tolerance: float = 0.02
-    """TUM: largest timestamp gap, seconds, when pairing colour with depth and poses."""
-
-    fuse: FuseConfig = field(default_factory=FuseConfig)
-    """How a scan without a point cloud gets one from its depth frames."""
 
 
 def open_scene(
@@ -162,17 +139,6 @@ class _Listing:
     depth_scale: float
     invalid: float | None
     cloud: Path | None
-
-
-def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
-    """Parse ``"FX,FY,CX,CY"`` (pixels of the colour image) for ``--intrinsics``."""
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError as err:
-        raise SceneError(f"--intrinsics {text!r}: expected FX,FY,CX,CY numbers") from err
-    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
-        raise SceneError(f"--intrinsics {text!r}: expected FX,FY,CX,CY with FX, FY > 0")
-    return vals[0], vals[1], vals[2], vals[3]
 
 
 def _shared_fov(k: Intrinsics) -> Cameras:

@@ -20,61 +20,14 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from re0.scene.config import ReadConfig
 from re0.scene.ply import read_mesh
 from re0.scene.types import Frame, Intrinsics, Scene, SceneError
-
-
-@dataclass
-class ReadConfig:
-    """How frames are selected and resized."""
-
-    frame_step: int = 10
-    """Use every k-th frame ("jump frame" of the paper; 10 there), or a smaller step
-    where ``min_frames`` asks for it."""
-
-    min_frames: int = 50
-    """re0: when every ``frame_step``-th frame would leave fewer frames than this, the
-    step shrinks to ``frames // min_frames`` (at least 1), so a short or sparsely
-    captured scan keeps enough views for the view-consensus merge (scene0470_00's 110
-    views: step 2, 55 views, instead of 11). A scan of ``frame_step x min_frames``
-    frames or more (500: 17 s of 30 fps video) keeps the step. 0 = exactly every
-    ``frame_step``-th frame (``--method paper``)."""
-
-    size: tuple[int, int] = (240, 320)
-    """Processing resolution (height, width) for masks, depth and projection (paper: 240 x 320)."""
-
-    depth_scale: float = 1000.0
-    """Depth PNG units per metre (ScanNet: millimetres, so 1000)."""
-
-    max_depth: float = 0.0
-    """Depth beyond this many metres is treated as invalid; 0 keeps everything."""
-
-    ply: str | None = field(default=None)
-    """Point cloud file inside the scene folder; None picks ``<scene>_vh_clean_2.ply``
-    or the one ``.ply`` present."""
-
-    key_motion: tuple[float, float] | None = None
-    """Key frames by camera motion, independent of the capture rate: after the frame
-    step, a frame is kept only when the camera has moved at least this many metres or
-    turned this many degrees since the last kept frame (e.g. ``(0.1, 8)`` with
-    ``frame_step=1``). None = every ``frame_step``-th frame."""
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """Parse ``"HxW"`` (e.g. ``"240x320"``) into ``(H, W)``."""
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError as err:
-        raise SceneError(f"--size {text!r}: expected HxW, e.g. 240x320") from err
-    if h <= 0 or w <= 0:
-        raise SceneError(f"--size {text!r}: height and width must be positive")
-    return h, w
 
 
 def read_matrix(path: Path, shape: tuple[int, int] = (4, 4)) -> np.ndarray:

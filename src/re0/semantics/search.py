@@ -116,10 +116,9 @@ def open_scene(seg: SegmentationOutput, cloud: bool = False) -> Scene:
     """The segmented scene, read in its layout with the frame and source settings the
     segmentation used (``summary.json``'s config). ``cloud=False``: frames only, which
     is all the crops need (a mesh-free scan is not fused again)."""
+    from re0.scene.config import ReadConfig, SourceConfig
     from re0.scene.fuse import FuseConfig
-    from re0.scene.readers import SourceConfig
     from re0.scene.readers import open_scene as open_scan
-    from re0.scene.scannet import ReadConfig
 
     config = seg.summary.get("config", {})
     read = dict(config.get("read", {}))

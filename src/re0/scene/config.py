@@ -1,0 +1,97 @@
+"""How a scan is read: which frames and at what size (:class:`ReadConfig`), and which
+layout with which overrides (:class:`SourceConfig`), with the parsers of their CLI options.
+
+Both are plain dataclasses whose dicts are written into ``summary.json`` and replayed
+(``re0 search`` reopens a segmented scan with them), so their fields are part of the
+output format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from re0.scene.fuse import FuseConfig
+from re0.scene.types import SceneError
+
+
+@dataclass
+class ReadConfig:
+    """How frames are selected and resized."""
+
+    frame_step: int = 10
+    """Use every k-th frame ("jump frame" of the paper; 10 there), or a smaller step
+    where ``min_frames`` asks for it."""
+
+    min_frames: int = 50
+    """re0: when every ``frame_step``-th frame would leave fewer frames than this, the
+    step shrinks to ``frames // min_frames`` (at least 1), so a short or sparsely
+    captured scan keeps enough views for the view-consensus merge (scene0470_00's 110
+    views: step 2, 55 views, instead of 11). A scan of ``frame_step x min_frames``
+    frames or more (500: 17 s of 30 fps video) keeps the step. 0 = exactly every
+    ``frame_step``-th frame (``--method paper``)."""
+
+    size: tuple[int, int] = (240, 320)
+    """Processing resolution (height, width) for masks, depth and projection (paper: 240 x 320)."""
+
+    depth_scale: float = 1000.0
+    """Depth PNG units per metre (ScanNet: millimetres, so 1000)."""
+
+    max_depth: float = 0.0
+    """Depth beyond this many metres is treated as invalid; 0 keeps everything."""
+
+    ply: str | None = field(default=None)
+    """Point cloud file inside the scene folder; None picks ``<scene>_vh_clean_2.ply``
+    or the one ``.ply`` present."""
+
+    key_motion: tuple[float, float] | None = None
+    """Key frames by camera motion, independent of the capture rate: after the frame
+    step, a frame is kept only when the camera has moved at least this many metres or
+    turned this many degrees since the last kept frame (e.g. ``(0.1, 8)`` with
+    ``frame_step=1``). None = every ``frame_step``-th frame."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Parse ``"HxW"`` (e.g. ``"240x320"``) into ``(H, W)``."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise SceneError(f"--size {text!r}: expected HxW, e.g. 240x320") from err
+    if h <= 0 or w <= 0:
+        raise SceneError(f"--size {text!r}: height and width must be positive")
+    return h, w
+
+
+@dataclass
+class SourceConfig:
+    """Which layout a scan is read as, and the overrides every layout accepts."""
+
+    format: str = "auto"
+    """Scan layout: auto (detect from the folder), scannet, 7scenes, tum or manifest
+    (see docs/formats.md)."""
+
+    intrinsics: tuple[float, float, float, float] | None = None
+    """Colour camera FX,FY,CX,CY in pixels of the colour image, replacing the scan's
+    (needed for TUM folders whose name does not say freiburg1/2/3)."""
+
+    depth_scale: float | None = None
+    """Depth units per metre, replacing the layout's (ScanNet and 7-Scenes 1000, TUM
+    5000, manifest: its depth_scale field)."""
+
+    tolerance: float = 0.02
+    """TUM: largest timestamp gap, seconds, when pairing colour with depth and poses."""
+
+    fuse: FuseConfig = field(default_factory=FuseConfig)
+    """How a scan without a point cloud gets one from its depth frames."""
+
+
+def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
+    """Parse ``"FX,FY,CX,CY"`` (pixels of the colour image) for ``--intrinsics``."""
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError as err:
+        raise SceneError(f"--intrinsics {text!r}: expected FX,FY,CX,CY numbers") from err
+    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
+        raise SceneError(f"--intrinsics {text!r}: expected FX,FY,CX,CY with FX, FY > 0")
+    return vals[0], vals[1], vals[2], vals[3]
