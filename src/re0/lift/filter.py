@@ -33,9 +33,8 @@ class FilterConfig:
     weighted by that share (:func:`re0.lift.merge.mean_visibility`). A whole object shows
     a large part of itself whenever it is well in view; a fragment split off behind or
     under something, or an instance whose points straggle far, shows little of itself at
-    a time. With ``UnionConfig.neighbour_penalty``, over nine scenes with ``sam`` masks
-    mean AP 0.547 -> 0.587; eight synthetic rooms never used for tuning 0.525 -> 0.574
-    (docs/quality.md, "Scores"). ``False``: the paper's score."""
+    a time. Chosen with ``UnionConfig.neighbour_penalty``, and it held up on rooms never
+    used for tuning (docs/quality.md, "Scores"). ``False``: the paper's score."""
 
 
 def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:

@@ -410,8 +410,8 @@ def mean_visibility(tab: InstanceFrameTable) -> np.ndarray:
     the frames seeing any of its points, each frame weighted by its own alpha:
     ``sum(alpha^2) / sum(alpha)``. The weights keep frames that catch a sliver of an
     object at the image border from dragging the mean down, which with few views made
-    the plain mean noisy (scene0470_00 at frame step 5: AP 0.294 plain, 0.367 weighted,
-    0.343 without the factor). Shape (I,), float64 in [0, 1]."""
+    the plain mean noisy, on the real scan worse than no factor at all (docs/quality.md,
+    "Scores"). Shape (I,), float64 in [0, 1]."""
     n = len(tab.n_points)
     a = tab.alpha
     total = np.bincount(tab.inst, weights=a, minlength=n)

@@ -5,10 +5,9 @@ poses are estimates (ScanNet's come from BundleFusion, a phone's from its AR tra
 degree of rotation moves a point 2 m away by 3.5 cm, five pixels at 240 x 320, and a
 mask's border then votes for the points beside its object. The frame's own depth image
 says where the camera was relative to the surfaces: a few iterations of point-to-plane
-ICP of a sparse sample of its depth pixels against the cloud correct the pose. On
-scene0470_00 with poses moved by 1 degree / 2 cm (``bench_quality.py --pose-noise``),
-ground-truth masks go from AP 0.830 back to 0.942 (exact poses: 0.927), ``sam`` masks
-from 0.387 to 0.471 (exact: 0.463); see docs/quality.md, "Registration error".
+ICP of a sparse sample of its depth pixels against the cloud correct the pose: with
+poses moved by a degree and a few cm (``bench_quality.py --pose-noise``), the lift gets
+back to about what exact poses give (docs/quality.md, "Registration error").
 
 The normals are the frame's (central differences on its depth), so the cloud needs
 only a KD-tree, built once per scene.
@@ -33,9 +32,9 @@ class RegistrationConfig:
     """Refine each frame's pose before projecting the cloud into it. ``re0 segment``
     switches it on by itself when the pose check finds the poses off (``check_frames``;
     ``--refine-poses`` forces it, ``--no-refine-poses`` keeps the poses). Not always on
-    for its cost, 10-15 ms a frame (3D time past twice the paper pipeline's); on exact
-    poses it changes AP by -0.003 to +0.015, and it pays on scans whose poses are off by
-    a degree or a few cm."""
+    for its cost, 10-15 ms a frame (3D time past twice the paper pipeline's), and on
+    exact poses it changes little; it pays on scans whose poses are off by a degree or a
+    few cm."""
 
     stride: int = 8
     """Depth pixels sampled every ``stride`` rows and columns (8: 1,200 of 240 x 320; 4
@@ -78,8 +77,7 @@ class RegistrationConfig:
 
     warn_rotation: float = 0.5
     """Degrees: a median correction above this says the poses are off, and switches the
-    refinement on (at 0.5 degrees AP drops by 0.01-0.03, at 1 degree by 0.03-0.10;
-    docs/quality.md)."""
+    refinement on (from about this error on, poses cost AP; docs/quality.md)."""
 
     warn_translation: float = 0.015
     """Metres; see ``warn_rotation``."""

@@ -100,8 +100,7 @@ class SuperpointConfig:
     ``*_vh_clean_2.ply``), compute ScanNet's segmentation from the triangles as its
     Segmentator does (``re0.lift.mesh_segments``) instead of building the point graph.
     ScanNet's annotations are unions of those segments, so they never straddle two
-    annotated objects: on scene0470_00 (CLI default) AP with ground-truth masks 0.927 ->
-    1.000, noisy masks 0.820 -> 0.929, ``sam`` 0.463 -> 0.579 (docs/quality.md)."""
+    annotated objects (docs/quality.md, "Mesh segments")."""
 
     mesh_k: float = 0.01
     """Felzenszwalb's scale for ``mesh_segments`` (ScanNet's ``kThresh``; larger values
@@ -114,10 +113,9 @@ class SuperpointConfig:
     """On a cloud too rough for the point graph (it fails ``min_flat_frac``: a cloud
     fused from depth frames) whose scan has frames, fuse a TSDF mesh from the frames and
     take ScanNet's segmentation of it (``re0.lift.tsdf``), each point the segment of its
-    nearest vertex. Over seven fused scans with ground truth, ``sam`` masks: AP +0.048 on
-    average and up on all seven, AP50 +0.012, AP25 +0.005; noisy masks AP +0.006
-    (docs/quality.md, "Mesh-free scans"). Costs a few seconds per scan on the superpoint
-    thread beside the frame loop (cached)."""
+    nearest vertex: up on every fused scan measured (docs/quality.md, "Mesh-free
+    scans"). Costs a few seconds per scan on the superpoint thread beside the frame loop
+    (cached)."""
 
     fused_voxel: float = 0.02
     """Metres: the TSDF's cell for ``fused_segments``."""
@@ -135,10 +133,9 @@ class SuperpointConfig:
 
     fused_max_frames: int = 24
     """Integrate at most this many of the segmented frames into the TSDF, spread evenly
-    over them (0 = all). On seven fused scans all of their 50-55 frames against 24 moved
-    AP within 0.03 and AP50 within 0.06 either way; 24 cut the reading and integration
-    (scene0378_00's 64 frames: 3.9 s instead of 4.7 on the superpoint thread, which the
-    frames' ``sam`` masks share the two cores with)."""
+    over them (0 = all). All frames were no better than 24, which cut the reading and
+    integration on the superpoint thread (it shares the two cores with the frames'
+    ``sam`` masks; docs/quality.md, "Mesh-free scans")."""
 
     fused_max_distance: float = 0.05
     """Metres: points farther than this from the TSDF mesh stay superpoints of their own."""
@@ -155,10 +152,9 @@ class SuperpointConfig:
 
     fused_keep_votes: int = 3
     """``keep_votes`` on the TSDF segments: a point whose label won this many votes keeps
-    it through the smoothing, which then mostly fills gaps (the TSDF segments are less
-    pure than a mesh's). With 0 instead (all frames integrated), on fused scene0470_00 AP
-    with ground-truth masks 0.984 -> 0.925 and with noisy masks 0.897 -> 0.858 (the
-    synthetic fused rooms move within 0.03 either way)."""
+    it through the smoothing, which then mostly fills gaps: the TSDF segments are less
+    pure than a mesh's, and without it the fused real scan lost AP (docs/quality.md,
+    "Mesh-free scans")."""
 
     cache: bool = True
     """Keep each cloud's superpoints on disk (``$RE0_CACHE_DIR/superpoints``, keyed by the

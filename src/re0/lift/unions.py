@@ -62,25 +62,20 @@ class UnionConfig:
     show them on one mask, ``(together + 0.5) / (together + apart + 1)``: SAM splits a
     chair into seat and back in most views but not all, while a monitor and its desk are
     almost never one mask. It only orders the unions among themselves (the factor is at
-    most 1); over nine scenes with ``sam`` masks mean AP 0.539 -> 0.543, AP50 0.839 ->
-    0.846 (docs/quality.md)."""
+    most 1; docs/quality.md, "Union proposals")."""
 
     part_penalty: float = 0.0
     """With ``view_weight``: scale each instance's own score by ``1 - part_penalty x`` the
     highest view weight over the candidate unions it belongs to (how often the views see
-    it joined to a neighbour: how likely it is a part of a larger object). On its own
-    (1.0) it lifts mean AP over nine scenes with ``sam`` masks from 0.547 to 0.554, but
-    beside ``neighbour_penalty`` and ``FilterConfig.visibility_weight`` it adds nothing
-    (0.587 -> 0.585; eight held-out rooms 0.574 -> 0.576), so it is off
+    it joined to a neighbour: how likely it is a part of a larger object). Off: beside
+    ``neighbour_penalty`` and ``FilterConfig.visibility_weight`` it adds nothing
     (docs/quality.md, "Scores"). 0 = off."""
 
     neighbour_penalty: float = 0.5
     """Also scale each instance's score by ``(1 + d) ** -neighbour_penalty``, d = the
     number of candidate unions it belongs to (touching, object-sized neighbours): a
-    fragment among fragments has many, a whole object few. With
-    ``FilterConfig.visibility_weight``, over nine scenes with ``sam`` masks mean AP
-    0.547 -> 0.587, AP50 0.849 -> 0.887; without it 0.558 (docs/quality.md, "Scores").
-    0 = off."""
+    fragment among fragments has many, a whole object few. Chosen together with
+    ``FilterConfig.visibility_weight`` (docs/quality.md, "Scores"). 0 = off."""
 
     @property
     def needs_pairs(self) -> bool:

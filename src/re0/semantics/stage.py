@@ -16,10 +16,9 @@ says how sure the segmentation is of the mask; the label score how sure the embe
 of the class (softmax over the vocabulary times multi-view agreement). A large, clean
 instance with a doubtful label and a small fragment with a sure one should both rank
 below a clean instance with a sure label: the product does that, and each factor stays
-in ``instances.npz`` (``instance_scores``, ``label_scores``) for other uses. Measured
-with the packaged embedder, though, the product left class-aware mAP unchanged and cost
-0.01-0.03 class-agnostic AP and mAP_GT (its label scores are not yet worth ranking by),
-hence the default.
+in ``instances.npz`` (``instance_scores``, ``label_scores``) for other uses. With the
+packaged embedder, though, the product did not help (its label scores are not yet worth
+ranking by; docs/semantics.md), hence the default.
 """
 
 from __future__ import annotations
