@@ -32,7 +32,8 @@ class AlignConfig:
     """re0: a mask adopts a label only when it also holds at least this share of that
     label's points seen on masks in this frame (an IoU-like, two-sided test). A mask
     holding a small part of a large label is a separate object that an earlier,
-    under-segmented mask joined to it: it starts a new instance. 0 = off (the paper)."""
+    under-segmented mask joined to it: it starts a new instance. 0 = off (the paper, and
+    re0: it lost AP50 on noisy masks, docs/quality.md)."""
 
     passes: int = 1
     """Alignment passes over the frames; passes after the first reuse the stored sparse
