@@ -1,19 +1,28 @@
 # The two commands of README: `make demo` and `make test`. Both create .venv/ when it is
 # missing (or older than pyproject.toml), fetch and verify the mask model, and reuse both.
-VENV   := .venv
-PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed
-PYTHON ?= python3
+# `make demo` needs no PyTorch: the plain install (the packaged embedder runs on
+# onnxruntime). `make test` adds the clip extra (PyTorch CPU, transformers) for the CLIP
+# tests and the checks against the PyTorch models; its stamp follows the plain one, so a
+# test after a demo adds the extra and a demo after a test finds everything in place.
+VENV       := .venv
+PY         := $(VENV)/bin/python
+STAMP      := $(VENV)/.installed
+CLIP_STAMP := $(VENV)/.installed-clip
+PYTHON     ?= python3
 
 .PHONY: demo test lint models clean-venv bench browser
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	# CPU build of PyTorch first: a plain range would pull a multi-GB CUDA build.
-	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
+
+$(CLIP_STAMP): $(STAMP)
+	# CPU build of PyTorch first: a plain range would pull a multi-GB CUDA build.
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev,clip]'
+	@touch $(CLIP_STAMP)
 
 models: $(STAMP)
 	@if [ -f src/re0/models.py ]; then $(PY) -m re0.models fetch; fi
@@ -43,7 +52,7 @@ browser:
 	       "(sudo apt-get install chromium)"; \
 	fi
 
-test: models lint browser
+test: models $(CLIP_STAMP) lint browser
 	$(VENV)/bin/pytest -q -n 2 tests
 
 bench: $(STAMP)

@@ -27,6 +27,8 @@ from re0.semantics.embedders import ClipEmbedder, PackagedEmbedder, make_embedde
 from re0.semantics.labels import make_vocab, read_vocab
 
 SKIMAGE = pytest.importorskip("skimage.data")
+#: Why a test that needs PyTorch and transformers skips in a plain install.
+NO_CLIP_EXTRA = "needs PyTorch and transformers: the clip extra (pip install '.[clip]')"
 SEG = ["--masks", "oracle", "--frame-step", "3", "--size", "60x80", "--quiet"]
 
 
@@ -75,9 +77,9 @@ def test_packaged_shapes_norms_determinism_batching(packaged, photos) -> None:
 
 
 def test_packaged_warm_load_imports_no_torch(packaged, photos, tmp_path: Path) -> None:
-    """With the ONNX export and the text embeddings cached (the fixture and this test
-    made them), a new process builds the embedder without importing PyTorch or
-    sentence-transformers, and gives the same vectors as the loaded models."""
+    """With the classifier's ONNX graph and the text embeddings cached (the fixture and
+    this test made them), a new process builds the embedder without importing PyTorch,
+    sentence-transformers or onnx, and gives the same vectors."""
     names = [f"object number {i}" for i in range(12)]
     want_txt = packaged.embed_texts(names)  # computed by MiniLM here, cached on disk
     np.save(tmp_path / "photos.npy", np.stack([p[:200, :200] for p in photos[:2]]))
@@ -89,10 +91,11 @@ e = PackagedEmbedder()
 d = {str(tmp_path)!r}
 np.save(d + "/txt.npy", e.embed_texts({names!r}))
 np.save(d + "/img.npy", e.embed_images(list(np.load(d + "/photos.npy"))))
-print(json.dumps([m in sys.modules for m in ("torch", "sentence_transformers", "transformers")]))
+print(json.dumps([m in sys.modules for m in ("torch", "sentence_transformers", "transformers",
+                                            "onnx")]))
 """
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert json.loads(run.stdout.strip().splitlines()[-1]) == [False, False, False], run.stderr
+    assert json.loads(run.stdout.strip().splitlines()[-1]) == [False] * 4, run.stderr
     assert np.array_equal(np.load(tmp_path / "txt.npy"), want_txt)
     want_crops = packaged.embed_images([p[:200, :200] for p in photos[:2]])
     np.testing.assert_allclose(np.load(tmp_path / "img.npy"), want_crops, atol=1e-6)
@@ -101,10 +104,14 @@ print(json.dumps([m in sys.modules for m in ("torch", "sentence_transformers", "
 def test_minilm_in_numpy_matches_sentence_transformers(packaged) -> None:
     """The NumPy forward pass of MiniLM against sentence-transformers' own, on texts of
     very different lengths in one batch (padding) and one past 256 tokens (truncation)."""
+    st = pytest.importorskip("sentence_transformers", reason=NO_CLIP_EXTRA)
+    from re0.semantics.embedders import _quiet_transformers
+
+    _quiet_transformers()
+    model = st.SentenceTransformer(str(packaged._text_dir), device="cpu")  # the same folder
     texts = ["chair", "a photo of an office chair.", "Ünïcödé café, 3 cups", "table " * 300]
-    want = np.asarray(packaged._text.encode(texts, normalize_embeddings=True))  # the ST model
+    want = np.asarray(model.encode(texts, normalize_embeddings=True))
     got = packaged._encode(texts)
-    assert packaged.text_backend == "numpy" and packaged._text_numpy is not None
     assert got.shape == want.shape == (4, 384) and _unit_rows(got)
     np.testing.assert_allclose(got, want, atol=1e-5)
     assert not np.allclose(got[0], got[1], atol=1e-2)  # different texts, different vectors
@@ -116,7 +123,7 @@ def test_packaged_announces_one_off_embedding(
     """A vocabulary that is not cached yet is announced once (the CLI prints it); the
     second time it comes from the cache, silently and identical."""
     said: list[str] = []
-    emb = PackagedEmbedder(notify=said.append)  # the fixture cached export and class names
+    emb = PackagedEmbedder(notify=said.append)  # the fixture cached graph and class names
     assert said == []
     monkeypatch.setenv("RE0_CACHE_DIR", str(tmp_path))  # an empty text cache from here on
     names = [f"object {i}" for i in range(120)]
@@ -140,7 +147,8 @@ def test_packaged_on_crops_of_a_real_scan(packaged) -> None:
 
 @pytest.fixture(scope="module")
 def tiny_clip(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    import torch
+    torch = pytest.importorskip("torch", reason=NO_CLIP_EXTRA)
+    pytest.importorskip("transformers", reason=NO_CLIP_EXTRA)
     from tokenizers import pre_tokenizers
     from transformers import CLIPConfig, CLIPModel, CLIPTokenizer
 
@@ -187,6 +195,9 @@ def test_tiny_clip_loads_and_embeds(tiny_clip: Path, photos) -> None:
 
 
 def test_clip_offline_failure_is_one_fast_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Without the extra it is another one line (tests/test_packaged_onnx.py checks it).
+    pytest.importorskip("torch", reason=NO_CLIP_EXTRA)
+    pytest.importorskip("transformers", reason=NO_CLIP_EXTRA)
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     t0 = time.perf_counter()
     with pytest.raises(SceneError) as err:
