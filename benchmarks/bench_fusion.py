@@ -45,8 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     from re0.masks.cache import CachedProvider
     from re0.masks.providers import make_provider
     from re0.pipeline import segment
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
     from re0.semantics.embedders import PackagedEmbedder
     from re0.semantics.fusion import FusionConfig, fuse_features, instance_crops
     from re0.semantics.labels import label_instances, query, scannet200_vocab
@@ -54,7 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     masks = args.masks
     if masks == "auto":
         masks = "sam" if sam_available() else "classical"
-    scene = read_scannet(args.scene, ReadConfig(frame_step=args.frame_step, min_frames=0))
+    scene = open_scene(
+        args.scene, ReadConfig(frame_step=args.frame_step, min_frames=0), SourceConfig()
+    )
     provider = CachedProvider(make_provider(masks, scene))
     t0 = time.perf_counter()
     result = segment(scene, provider, progress=False)

@@ -49,10 +49,10 @@ WORK = Path(tempfile.gettempdir()) / "re0_bench"
 def make_masks(scene_dir: Path, out: Path, frame_step: int) -> None:
     """Classical masks for every frame, written once as precomputed PNGs."""
     from re0.masks.providers import ClassicalProvider, write_label_png
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
 
-    sc = read_scannet(scene_dir, ReadConfig(frame_step=frame_step, min_frames=0))
+    sc = open_scene(scene_dir, ReadConfig(frame_step=frame_step, min_frames=0), SourceConfig())
     todo = [f for f in sc.frame_ids if not (out / f"{f}.png").exists()]
     if not todo:
         return
@@ -68,8 +68,8 @@ def run_one(
     """Segment one scene in this process; return timings and peak memory."""
     from re0.masks.providers import make_provider
     from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
 
     base, _, extra = method.partition("+")
     cfg = SegmentConfig(method=base)
@@ -78,7 +78,7 @@ def run_one(
     # "re0+poses": with the per-frame pose refinement (--refine-poses).
     cfg.registration.enabled = extra == "poses"
     cfg.superpoints.cache = not cold
-    sc = read_scannet(scene_dir, cfg.read)
+    sc = open_scene(scene_dir, cfg.read, SourceConfig())
     if masks == "sam":
         from re0.masks.cache import CachedProvider
         from re0.masks.sam import make_sam_provider

@@ -55,8 +55,8 @@ def main() -> int:
     from re0.masks.hygiene import HygieneConfig, clean_labels
     from re0.masks.providers import OracleProvider
     from re0.pipeline import predict_frames
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
 
     hyg = HygieneConfig(**parse_sets(args.hygiene))
     sets = f", sam overrides {sam_fields}" if sam_fields else ""
@@ -72,7 +72,7 @@ def main() -> int:
         if d is None or not (d / "gt_masks").is_dir():
             print(f"{name}: no gt_masks, skipped")
             continue
-        sc = read_scannet(d, ReadConfig(frame_step=args.frame_step, min_frames=0))
+        sc = open_scene(d, ReadConfig(frame_step=args.frame_step, min_frames=0), SourceConfig())
         oracle = OracleProvider(sc)
         prov = mask_provider(args.masks, sc, sam_fields)
         ious, split_ious, n_masks = [], [], []

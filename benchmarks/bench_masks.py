@@ -95,16 +95,16 @@ def instances_in_frames(
     from re0.masks.cache import CachedProvider
     from re0.pictures import frame_instances
     from re0.pipeline import SegmentConfig, segment
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
 
     seg = SegmentConfig()
     seg.read = ReadConfig(size=size)
     seg.apply_method()
-    sc = read_scannet(scene, seg.read)
+    sc = open_scene(scene, seg.read, SourceConfig())
     res = segment(sc, CachedProvider(SamProvider(cfg)), seg, progress=False)
     print(f"3D: {res.n_instances} instances from {len(sc.frame_ids)} views")
-    views = read_scannet(scene, ReadConfig(frame_step=step, min_frames=0, size=size))
+    views = open_scene(scene, ReadConfig(frame_step=step, min_frames=0, size=size), SourceConfig())
     out = []
     for i in views.frame_ids:
         f = views.load_frame(i)

@@ -96,10 +96,10 @@ def fused_scene(base: str) -> Path | None:
 
     from re0.evaluate.scannet import read_gt
     from re0.lift.registration import random_motion
-    from re0.scene.config import ReadConfig
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.files import find_point_cloud
     from re0.scene.ply import read_ply, write_ply
-    from re0.scene.readers import read_scene
-    from re0.scene.scannet import find_point_cloud
+    from re0.scene.readers import open_scene
 
     src = scene_dir(base)
     if src is None:
@@ -126,7 +126,7 @@ def fused_scene(base: str) -> Path | None:
         noisy = depth + rng.normal(size=depth.shape) * FUSED_DEPTH_NOISE * depth**2
         mm = np.where(depth > 0, np.clip(np.round(noisy * 1000.0), 1, 65535), 0)
         Image.fromarray(mm.astype(np.uint16)).save(tmp / "depth" / f"{fid}.png")
-    scan = read_scene(tmp, ReadConfig(frame_step=1, min_frames=0))
+    scan = open_scene(tmp, ReadConfig(frame_step=1, min_frames=0), SourceConfig())
     src_points, _ = read_ply(find_point_cloud(src, src.name))
     gt = read_gt(src / "gt" / f"{src.name}.txt")
     dist, near = cKDTree(src_points).query(scan.points, k=1, workers=-1)
@@ -195,8 +195,8 @@ def run(
     from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.lift.unions import union_masks
     from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
 
     method, fields = VARIANTS[variant]
     cfg = SegmentConfig(method=method)
@@ -207,7 +207,7 @@ def run(
     for key, value in {**(stage_fields if method == "re0" else {}), **fields}.items():
         stage, name = key.split(".")
         setattr(getattr(cfg, stage), name, value)
-    sc = read_scannet(scene, cfg.read)
+    sc = open_scene(scene, cfg.read, SourceConfig())
     if pose_noise is not None:
         from re0.lift.registration import perturb_poses
 

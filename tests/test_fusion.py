@@ -14,8 +14,8 @@ import pytest
 
 from re0.masks.providers import OracleProvider
 from re0.pipeline import segment
-from re0.scene.config import ReadConfig
-from re0.scene.scannet import read_scannet
+from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.readers import open_scene
 from re0.scene.synth import SynthConfig, write_scene
 from re0.scene.types import Intrinsics
 from re0.semantics.fusion import (
@@ -53,7 +53,7 @@ def synth(tmp_path_factory):
         tmp_path_factory.mktemp("fusion") / "synth0",
         SynthConfig(frames=12, color_size=(120, 160), depth_size=(60, 80)),
     )
-    scene = read_scannet(root, ReadConfig(frame_step=1, size=(60, 80)))
+    scene = open_scene(root, ReadConfig(frame_step=1, size=(60, 80)), SourceConfig())
     result = segment(scene, OracleProvider(scene), progress=False)
     assert result.n_instances >= 5
     return scene, result

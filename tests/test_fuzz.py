@@ -16,8 +16,8 @@ from PIL import Image
 from scenes import plane_scene
 
 from re0.lift.projection import project
-from re0.scene.config import ReadConfig
-from re0.scene.scannet import read_scannet
+from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.readers import open_scene
 from re0.scene.types import Intrinsics, SceneError
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
@@ -82,7 +82,7 @@ def test_reader_gives_scene_or_scene_error(pose: str, depth: bytes, intr: str) -
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                sc = read_scannet(root, ReadConfig(frame_step=1, size=(12, 16)))
+                sc = open_scene(root, ReadConfig(frame_step=1, size=(12, 16)), SourceConfig())
                 for f in sc.frames():
                     assert f.depth.shape == (12, 16) and np.isfinite(f.pose).all()
         except SceneError as err:

@@ -16,18 +16,17 @@ import pytest
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from re0.scene.config import ReadConfig, parse_intrinsics
+from re0.scene.config import ReadConfig, SourceConfig, parse_intrinsics
+from re0.scene.manifest import manifest_pose
 from re0.scene.ply import read_ply
 from re0.scene.readers import (
-    TUM_INTRINSICS,
     ReadScene,
     detect_format,
-    manifest_pose,
-    read_scene,
+    open_scene,
     save_fused_cloud,
 )
-from re0.scene.scannet import read_scannet
 from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
+from re0.scene.tum import TUM_INTRINSICS
 from re0.scene.types import Frame, SceneError
 
 FRAMES = 6
@@ -48,7 +47,7 @@ def scannet_dir(synth: SynthScene, tmp_path_factory: pytest.TempPathFactory) -> 
 @pytest.fixture(scope="module")
 def reference(scannet_dir: Path) -> list[Frame]:
     """Frames as the ScanNet reader gives them: what every other layout must match."""
-    return list(read_scannet(scannet_dir, CFG).frames())
+    return list(open_scene(scannet_dir, CFG, SourceConfig()).frames())
 
 
 def _mm(depth: np.ndarray, scale: float = 1000.0) -> np.ndarray:
@@ -165,7 +164,7 @@ def write_manifest(
 
 
 def test_scannet_with_cloud_reads_it(scannet_dir: Path, reference: list[Frame]) -> None:
-    sc = read_scene(scannet_dir, CFG)
+    sc = open_scene(scannet_dir, CFG, SourceConfig())
     assert isinstance(sc, ReadScene) and sc.format == "scannet" and not sc.fused
     assert sc.cloud_path == scannet_dir / "scene0001_00_vh_clean_2.ply"
     _assert_same(list(sc.frames()), reference)
@@ -177,7 +176,7 @@ def test_scannet_without_cloud_is_fused_and_saved(
 ) -> None:
     root = tmp_path / "scene0001_00"
     shutil.copytree(scannet_dir, root, ignore=shutil.ignore_patterns("*.ply"))
-    sc = read_scene(root, CFG)
+    sc = open_scene(root, CFG, SourceConfig())
     assert sc.fused and sc.cloud_path is None and sc.n_points > 1000
     dist, _ = cKDTree(synth.points).query(sc.points)
     assert np.quantile(dist, 0.95) < 0.03
@@ -196,9 +195,9 @@ def test_scannet_intrinsics_override(
     # Wrong files: the override (colour camera at its own size) must replace both.
     for name in ("intrinsic_color.txt", "intrinsic_depth.txt"):
         np.savetxt(root / "intrinsic" / name, np.diag([999.0, 999.0, 1.0, 1.0]))
-    k = read_scannet(scannet_dir, CFG).load_frame(0).color_intrinsics
+    k = open_scene(scannet_dir, CFG, SourceConfig()).load_frame(0).color_intrinsics
     assert k is not None
-    sc = read_scene(root, CFG, intrinsics=(k.fx, k.fy, k.cx, k.cy))
+    sc = open_scene(root, CFG, SourceConfig(intrinsics=(k.fx, k.fy, k.cx, k.cy)))
     _assert_same(list(sc.frames()), reference)
 
 
@@ -212,7 +211,7 @@ def test_7scenes_matches_scannet(
 ) -> None:
     root = write_7scenes(tmp_path / "chess", synth, seqs=seqs)
     assert detect_format(root) == "7scenes"
-    sc = read_scene(root, CFG)
+    sc = open_scene(root, CFG, SourceConfig())
     assert sc.format == "7scenes" and sc.fused
     if seqs == 2:
         assert sc.frame_ids == [1_000_000, 1_000_001, 1_000_002, 2_000_000, 2_000_001, 2_000_002]
@@ -223,7 +222,7 @@ def test_7scenes_single_sequence_folder_and_step(synth: SynthScene, tmp_path: Pa
     write_7scenes(tmp_path / "office", synth, seqs=2)
     seq = tmp_path / "office" / "seq-02"
     assert detect_format(seq) == "7scenes"
-    sc = read_scene(seq, ReadConfig(frame_step=2, min_frames=0, size=(60, 80)))
+    sc = open_scene(seq, ReadConfig(frame_step=2, min_frames=0, size=(60, 80)), SourceConfig())
     assert sc.frame_ids == [0, 2]
 
 
@@ -234,7 +233,7 @@ def test_7scenes_invalid_depth_and_default_intrinsics(synth: SynthScene, tmp_pat
     raw[5:10] = 0
     Image.fromarray(raw).save(root / "seq-01" / "frame-000000.depth.png")
     # A scene folder's frames are numbered seq * 1_000_000 + frame.
-    f = read_scene(root, CFG).load_frame(1_000_000)
+    f = open_scene(root, CFG, SourceConfig()).load_frame(1_000_000)
     assert (f.depth[:10] == 0).all() and f.depth.max() < 20
     assert (f.depth[10:] > 0).mean() > 0.9
     # No camera-intrinsics.txt: the official 585 / (320, 240) at 640 x 480, scaled.
@@ -247,7 +246,7 @@ def test_7scenes_jpg_colour(synth: SynthScene, reference: list[Frame], tmp_path:
     for p in sorted((root / "seq-01").glob("*.color.png")):
         Image.open(p).save(p.with_suffix(".jpg"), quality=95)
         p.unlink()
-    _assert_same(list(read_scene(root, CFG).frames()), reference)
+    _assert_same(list(open_scene(root, CFG, SourceConfig()).frames()), reference)
 
 
 # --------------------------------------------------------------------------------------
@@ -262,7 +261,7 @@ def _k(synth: SynthScene) -> tuple[float, float, float, float]:
 def test_tum_matches_scannet(synth: SynthScene, reference: list[Frame], tmp_path: Path) -> None:
     root = write_tum(tmp_path / "capture", synth)
     assert detect_format(root) == "tum"
-    sc = read_scene(root, CFG, intrinsics=_k(synth))
+    sc = open_scene(root, CFG, SourceConfig(intrinsics=_k(synth)))
     assert sc.format == "tum" and sc.fused and sc.frame_ids == list(range(FRAMES))
     # 1/5000 m depth steps instead of millimetres.
     _assert_same(list(sc.frames()), reference, depth_atol=1e-3)
@@ -274,11 +273,11 @@ def test_tum_missing_timestamps_are_skipped(synth: SynthScene, tmp_path: Path) -
     # Remove frame 4's pose: its neighbours are 33 ms away, beyond the 20 ms tolerance.
     (root / "groundtruth.txt").write_text("\n".join(gt[:5] + gt[6:]) + "\n")
     with pytest.warns(UserWarning, match="skipped 2 of 6 frames"):
-        sc = read_scene(root, CFG, intrinsics=_k(synth))
+        sc = open_scene(root, CFG, SourceConfig(intrinsics=_k(synth)))
     assert sc.frame_ids == [0, 1, 3, 5]
     assert "no depth" in sc.skipped[2] and "pose" in sc.skipped[4]
     # A wider tolerance pairs frame 4 with an interpolated pose.
-    sc = read_scene(root, CFG, intrinsics=_k(synth), tolerance=0.05)
+    sc = open_scene(root, CFG, SourceConfig(intrinsics=_k(synth), tolerance=0.05))
     assert 4 in sc.frame_ids
     mid = (synth.poses[3][:3, 3] + synth.poses[5][:3, 3]) / 2  # halfway between its neighbours
     np.testing.assert_allclose(sc.load_frame(4).pose[:3, 3], mid, atol=1e-3)
@@ -286,16 +285,16 @@ def test_tum_missing_timestamps_are_skipped(synth: SynthScene, tmp_path: Path) -
 
 def test_tum_intrinsics_from_sequence_name(synth: SynthScene, tmp_path: Path) -> None:
     root = write_tum(tmp_path / "rgbd_dataset_freiburg3_office", synth)
-    f = read_scene(root, CFG).load_frame(0)
+    f = open_scene(root, CFG, SourceConfig()).load_frame(0)
     k = TUM_INTRINSICS[3].scaled(80, 60)
     assert (f.intrinsics.fx, f.intrinsics.cy) == pytest.approx((k.fx, k.cy))
     other = write_tum(tmp_path / "my_capture", synth)
     with pytest.raises(SceneError, match="--intrinsics"):
-        read_scene(other, CFG)
+        open_scene(other, CFG, SourceConfig())
 
 
 def test_tum_interpolates_poses() -> None:
-    from re0.scene.readers import tum_poses
+    from re0.scene.tum import tum_poses
 
     gt = np.array([[0.0, 0, 0, 0, 0, 0, 0, 1], [0.01, 1.0, 0, 0, 0, 0, np.sin(0.25), np.cos(0.25)]])
     poses, ok = tum_poses(gt, np.array([0.005, 0.5]), 0.02)
@@ -323,7 +322,7 @@ def test_manifest_conventions_give_identical_frames(
 ) -> None:
     root = write_manifest(tmp_path / "cap", synth, convention, axes)
     assert detect_format(root) == "manifest"
-    sc = read_scene(root, CFG)
+    sc = open_scene(root, CFG, SourceConfig())
     assert sc.format == "manifest" and sc.fused and sc.name == "cap"
     frames = list(sc.frames())
     _assert_same(frames, reference)
@@ -351,13 +350,13 @@ def test_manifest_point_cloud_depth_invalid_npy_and_per_frame_intrinsics(
     k["fx"] *= 2
     doc["frames"][2]["intrinsics"] = k
     (root / "manifest.json").write_text(json.dumps(doc))
-    sc = read_scene(root, CFG)
+    sc = open_scene(root, CFG, SourceConfig())
     assert not sc.fused and sc.cloud_path == root / "cloud.ply"
     assert sc.n_points == synth.points.shape[0]
     np.testing.assert_allclose(sc.load_frame(1).depth, reference[1].depth, atol=1e-6)
     assert sc.load_frame(2).intrinsics.fx == pytest.approx(2 * reference[2].intrinsics.fx)
     # The manifest path itself works too.
-    assert read_scene(root / "manifest.json", CFG).frame_ids == sc.frame_ids
+    assert open_scene(root / "manifest.json", CFG, SourceConfig()).frame_ids == sc.frame_ids
 
 
 def test_manifest_pose_helper_roundtrip() -> None:
@@ -394,17 +393,17 @@ def test_manifest_missing_fields_name_file_and_field(
         del doc[drop]
     (root / "scene.json").write_text(json.dumps(doc))
     with pytest.raises(SceneError, match=match) as err:
-        read_scene(root, CFG)
+        open_scene(root, CFG, SourceConfig())
     assert str(root / "scene.json") in str(err.value) and "\n" not in str(err.value)
 
 
 def test_manifest_bad_values(synth: SynthScene, tmp_path: Path) -> None:
     root = write_manifest(tmp_path / "cap", synth, camera_axes="blender")
     with pytest.raises(SceneError, match="'camera_axes' is 'blender', expected one of"):
-        read_scene(root, CFG)
+        open_scene(root, CFG, SourceConfig())
     (root / "scene.json").write_text("{ not json")
     with pytest.raises(SceneError, match="invalid JSON at line 1"):
-        read_scene(root, CFG)
+        open_scene(root, CFG, SourceConfig())
 
 
 # --------------------------------------------------------------------------------------
@@ -415,14 +414,67 @@ def test_detection_and_forcing(synth: SynthScene, scannet_dir: Path, tmp_path: P
     assert detect_format(scannet_dir) == "scannet"
     (tmp_path / "empty").mkdir()
     with pytest.raises(SceneError, match="unknown scan layout.*--format"):
-        read_scene(tmp_path / "empty", CFG)
+        open_scene(tmp_path / "empty", CFG, SourceConfig())
     with pytest.raises(SceneError, match="choose from scannet, 7scenes, tum, manifest"):
-        read_scene(scannet_dir, CFG, fmt="colmap")
+        open_scene(scannet_dir, CFG, SourceConfig(format="colmap"))
     # Forcing the wrong layout fails with a message naming what is missing.
     with pytest.raises(SceneError, match="rgb.txt: missing"):
-        read_scene(scannet_dir, CFG, fmt="tum")
+        open_scene(scannet_dir, CFG, SourceConfig(format="tum"))
     with pytest.raises(SceneError, match="no 7-Scenes frames"):
-        read_scene(scannet_dir, CFG, fmt="7scenes")
+        open_scene(scannet_dir, CFG, SourceConfig(format="7scenes"))
+
+
+def test_a_plugin_layout_is_detected_and_read(
+    synth: SynthScene, scannet_dir: Path, reference: list[Frame], tmp_path: Path
+) -> None:
+    # A layout registered from outside the package, as a plug-in does: frames listed
+    # from a "frames.txt" of "id color depth pose" lines, the ScanNet files reused.
+    from re0.registry import SCAN_LAYOUTS, scan_layout
+    from re0.scene.files import read_matrix
+    from re0.scene.listing import FrameEntry, FrameListing
+
+    root = tmp_path / "mine"
+    root.mkdir()
+    rows = [
+        f"{f} {scannet_dir}/color/{f}.jpg {scannet_dir}/depth/{f}.png {scannet_dir}/pose/{f}.txt"
+        for f in range(FRAMES)
+    ]
+    (root / "frames.txt").write_text("\n".join(rows) + "\n")
+    shutil.copy(scannet_dir / "scene0001_00_vh_clean_2.ply", root / "mine.ply")
+
+    @scan_layout("testlayout", help="frames.txt")
+    class TestLayout:
+        """Test layout: frames.txt."""
+
+        def detect(self, root: Path) -> bool:
+            return (root / "frames.txt").is_file()
+
+        def list_frames(self, root: Path, read: ReadConfig, source: SourceConfig) -> FrameListing:
+            entries = []
+            for line in (root / "frames.txt").read_text().split("\n"):
+                if line:
+                    fid, color, depth, pose = line.split()
+                    entries.append(FrameEntry(int(fid), Path(color), Path(depth),
+                                              read_matrix(Path(pose))))  # fmt: skip
+            ck, dk = synth.color_intrinsics, synth.depth_intrinsics
+            cams = lambda cs, ds: (ck.scaled(*cs), dk.scaled(*ds))  # noqa: E731
+            return FrameListing(root, root.name, entries, cams, depth_scale=1000.0)
+
+    try:
+        assert "testlayout" in SCAN_LAYOUTS.names()
+        assert detect_format(root) == "testlayout"
+        for fmt in ("auto", "testlayout"):
+            sc = open_scene(root, CFG, SourceConfig(format=fmt))
+            assert isinstance(sc, ReadScene) and sc.format == "testlayout"
+            assert sc.cloud_path == root / "mine.ply" and sc.n_points == synth.points.shape[0]
+            _assert_same(list(sc.frames()), reference)
+        # The built-ins are still found first where they match.
+        assert detect_format(scannet_dir) == "scannet"
+    finally:
+        SCAN_LAYOUTS.remove("testlayout")
+    assert "testlayout" not in SCAN_LAYOUTS.names()
+    with pytest.raises(SceneError, match="unknown scan layout"):
+        detect_format(root)
 
 
 def test_parse_intrinsics() -> None:
@@ -436,7 +488,7 @@ def test_7scenes_missing_depth_skipped_and_bad_sizes(synth: SynthScene, tmp_path
     root = write_7scenes(tmp_path / "stairs", synth)
     (root / "seq-01" / "frame-000001.depth.png").unlink()
     with pytest.warns(UserWarning, match="skipped 1 of 6 frames"):
-        sc = read_scene(root, CFG)
+        sc = open_scene(root, CFG, SourceConfig())
     assert "frame-000001.depth.png" in sc.skipped[1_000_001]
     Image.fromarray(np.zeros((10, 10), np.uint16)).save(root / "seq-01" / "frame-000002.depth.png")
     with pytest.raises(SceneError, match="frame-000002.depth.png: depth is 10x10"):
@@ -456,7 +508,7 @@ def test_real_scannet_scene_without_cloud_is_fused(tmp_path: Path) -> None:
             src = next((REAL / sub).glob(f"{i}.*"))
             os.symlink(src, root / sub / src.name)
     os.symlink(REAL / "intrinsic", root / "intrinsic")
-    sc = read_scene(root, ReadConfig(frame_step=1))
+    sc = open_scene(root, ReadConfig(frame_step=1), SourceConfig())
     assert sc.format == "scannet" and sc.fused and len(sc.frame_ids) == 20
     assert sc.n_points > 50_000
     # The shipped cloud was fused from all 190 frames the same way: ours (20 frames)
@@ -474,19 +526,22 @@ def test_key_motion_applies_in_every_reader(
 ) -> None:
     from dataclasses import replace
 
-    from re0.scene.scannet import select_keyframes
+    from re0.scene.selection import select_keyframes
 
     roots = [scannet_dir, write_7scenes(tmp_path / "chess", synth, seqs=1)]
     for root in roots:
-        full = read_scene(root, CFG)
+        full = open_scene(root, CFG, SourceConfig())
         poses = np.stack([full.load_frame(f).pose for f in full.frame_ids])
         # Moves no camera makes: only the first frame is a key frame.
-        assert read_scene(root, replace(CFG, key_motion=(100.0, 179.0))).frame_ids == [
-            full.frame_ids[0]
-        ]
+        assert open_scene(
+            root, replace(CFG, key_motion=(100.0, 179.0)), SourceConfig()
+        ).frame_ids == [full.frame_ids[0]]
         # Tiny thresholds keep every frame; in between, what select_keyframes picks.
-        assert read_scene(root, replace(CFG, key_motion=(1e-6, 1e-6))).frame_ids == full.frame_ids
+        assert (
+            open_scene(root, replace(CFG, key_motion=(1e-6, 1e-6)), SourceConfig()).frame_ids
+            == full.frame_ids
+        )
         step = float(np.median(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)))
         km = (1.5 * step, 179.0)
         want = [full.frame_ids[k] for k in select_keyframes(poses, km)]
-        assert read_scene(root, replace(CFG, key_motion=km)).frame_ids == want
+        assert open_scene(root, replace(CFG, key_motion=km), SourceConfig()).frame_ids == want

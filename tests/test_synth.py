@@ -260,9 +260,12 @@ def test_write_scene_is_byte_identical(tiny: SynthScene, tmp_path: Path) -> None
 
 
 def test_scannet_reader_opens_written_scene(tiny: SynthScene, tmp_path: Path) -> None:
-    scannet = pytest.importorskip("re0.scene.scannet")
+    readers = pytest.importorskip("re0.scene.readers")
+    config = pytest.importorskip("re0.scene.config")
     out = write_scene(tmp_path / "scene_synth_01", scene=tiny)
-    read = scannet.read_scannet(out, scannet.ReadConfig(frame_step=1, size=(24, 32)))
+    read = readers.open_scene(
+        out, config.ReadConfig(frame_step=1, size=(24, 32)), config.SourceConfig()
+    )
     assert read.n_points == tiny.points.shape[0]
     assert len(read.frame_ids) == tiny.poses.shape[0]
     frame = read.load_frame(read.frame_ids[0])

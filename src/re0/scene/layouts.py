@@ -20,9 +20,11 @@ import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from re0.scene.manifest import manifest_pose
 from re0.scene.ply import write_ply
-from re0.scene.readers import SEVEN_SCENES_INVALID, TUM_DEPTH_SCALE, manifest_pose
+from re0.scene.sevenscenes import SEVEN_SCENES_INVALID
 from re0.scene.synth import SynthScene
+from re0.scene.tum import TUM_DEPTH_SCALE
 
 #: Layouts :func:`write_layout` writes.
 LAYOUTS: tuple[str, ...] = ("7scenes", "tum", "manifest")

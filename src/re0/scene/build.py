@@ -1,0 +1,118 @@
+"""A layout's frame listing -> a :class:`~re0.scene.types.Scene` whose frames load lazily:
+the one place the frame step, skipped frames, key frames and image sizes are settled,
+for every layout alike."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from re0.scene.config import ReadConfig
+from re0.scene.listing import Cameras, FrameEntry, FrameListing
+from re0.scene.pixels import image_size, load_color, load_depth_any, npy_size
+from re0.scene.selection import frame_stride, select_keyframes
+from re0.scene.types import Frame, Scene, SceneError
+
+
+def build_scene(
+    listing: FrameListing, cfg: ReadConfig, cameras: Cameras, depth_scale: float
+) -> Scene:
+    """Pick every k-th listed frame, drop those whose files or pose are unusable (one
+    warning counts them), keep the key frames, and wrap the rest lazily.
+
+    Colour and depth sizes come from the first used frame's headers; every other frame
+    is checked against them when it loads (the error names the file). ``cameras`` is
+    called once, for those sizes, unless a frame brings its own.
+
+    Raises
+    ------
+    SceneError
+        When no listed frame is usable, with the first reasons.
+    """
+    root = listing.root
+    picked = listing.entries[:: frame_stride(len(listing.entries), cfg, root)]
+    skipped: dict[int, str] = {}
+    kept: dict[int, tuple[FrameEntry, np.ndarray]] = {}
+    for e in picked:
+        if e.problem is not None:
+            skipped[e.fid] = e.problem
+        elif not e.color.is_file():
+            skipped[e.fid] = f"missing {e.color}"
+        elif not e.depth.is_file():
+            skipped[e.fid] = f"missing {e.depth}"
+        elif e.pose_file is not None and not e.pose_file.is_file():
+            skipped[e.fid] = f"missing {e.pose_file}"
+        else:
+            pose = e.pose() if callable(e.pose) else e.pose
+            if why := pose_problem(pose):
+                skipped[e.fid] = f"{e.pose_file or f'frame {e.fid}'}: {why}"
+            else:
+                kept[e.fid] = (e, pose)
+    if not kept:
+        reasons = "; ".join(list(skipped.values())[:3]) or "no frames listed"
+        raise SceneError(f"{root}: no usable frames ({reasons})")
+    warn_skipped(root, skipped, len(picked), stacklevel=4)
+    if cfg.key_motion is not None:
+        order = list(kept)
+        keys = select_keyframes(np.stack([kept[f][1] for f in order]), cfg.key_motion)
+        kept = {order[k]: kept[order[k]] for k in keys}
+    first = next(iter(kept.values()))[0]
+    csize = image_size(first.color)
+    dsize = (
+        npy_size(first.depth) if first.depth.suffix.lower() == ".npy" else image_size(first.depth)
+    )
+    # Calibration files are read (and their errors raised) now, not at the first frame.
+    shared = cameras(csize, dsize)
+    h, w = cfg.size
+
+    def load(fid: int) -> Frame:
+        e, pose = kept[fid]
+        color_k, depth_k = e.cameras(csize, dsize) if e.cameras is not None else shared
+        proc_k = depth_k.scaled(w, h)
+        depth = load_depth_any(
+            e.depth, (dsize[1], dsize[0]), (h, w), depth_scale, cfg.max_depth, listing.invalid
+        )
+        return Frame(
+            index=fid,
+            color=load_color(e.color, color_k, proc_k),
+            depth=depth,
+            pose=pose,
+            intrinsics=proc_k,
+            color_path=e.color,
+            color_intrinsics=color_k,
+        )
+
+    return Scene(
+        name=listing.name,
+        root=root,
+        points=np.zeros((0, 3), np.float32),
+        colors=np.zeros((0, 3), np.uint8),
+        frame_ids=list(kept),
+        load_frame=load,
+        skipped=skipped,
+        poses={fid: pose for fid, (_, pose) in kept.items()},
+    )
+
+
+def pose_problem(pose: np.ndarray) -> str | None:
+    """Why a camera-to-world pose is unusable, or None if it is a rigid transform."""
+    if not np.isfinite(pose).all():
+        return "non-finite pose"
+    r = pose[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-2) or np.linalg.det(r) <= 0:
+        return "pose is not a rotation"
+    if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6):
+        return "pose's last row is not 0 0 0 1"
+    return None
+
+
+def warn_skipped(root: Path, skipped: dict[int, str], total: int, stacklevel: int = 3) -> None:
+    """One warning counting the frames dropped while listing (nothing if none were)."""
+    if skipped:
+        first = next(iter(skipped.values()))
+        warnings.warn(
+            f"{root}: skipped {len(skipped)} of {total} frames (first: {first})",
+            stacklevel=stacklevel,
+        )
