@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from re0.outputs import write_segmentation
+from re0.outputs import Summary, write_segmentation
 from re0.pictures import instance_colors, label_colors
 from re0.scene.ply import read_ply
 
@@ -17,7 +17,7 @@ def _write(out: Path, **kw: object) -> dict[str, Path]:
     inst = np.repeat(np.arange(5, dtype=np.int32), 100)  # 0 (none), then 1..4
     labels = np.array([2, 2, 0, 7])  # two chairs, an unknown, a cabinet
     return write_segmentation(out, "s", points, inst, np.array([0.9, 0.8, 0.7, 0.6]), labels,
-                              {}, {"scene": "s"}, **kw)  # type: ignore[arg-type]  # fmt: skip
+                              {}, Summary(scene="s"), **kw)  # type: ignore[arg-type]  # fmt: skip
 
 
 def test_label_ply_colours_by_class(tmp_path: Path) -> None:

@@ -177,10 +177,11 @@ def test_mesh_segments_are_cached_by_mesh(tmp_path: Path) -> None:
     [("--no-mesh-segments", "mesh_segments"), ("--no-fused-segments", "fused_segments")],
 )
 def test_cli_switches_turn_mesh_and_tsdf_segments_off(flag: str, field: str) -> None:
-    from re0.cli import build_parser, segment_config
+    from re0.cli import build_parser
+    from re0.cli.options import run_config
 
-    on = segment_config(build_parser().parse_args(["segment", "s", "--out", "o"]))
-    off = segment_config(build_parser().parse_args(["segment", "s", "--out", "o", flag]))
+    on = run_config(build_parser().parse_args(["segment", "s", "--out", "o"]))
+    off = run_config(build_parser().parse_args(["segment", "s", "--out", "o", flag]))
     assert getattr(on.superpoints, field) and not getattr(off.superpoints, field)
 
 

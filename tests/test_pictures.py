@@ -19,8 +19,8 @@ from re0.pictures import (
     pick_frames,
     region_marks,
 )
-from re0.scene.config import ReadConfig
-from re0.scene.scannet import read_scannet
+from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.readers import open_scene
 from re0.scene.synth import SynthConfig, generate, write_scene
 from re0.scene.types import Frame, Intrinsics
 
@@ -37,7 +37,7 @@ def room(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray]:
 
 def test_frame_instances_match_the_exact_instance_images(room: tuple[Path, np.ndarray]) -> None:
     root, gt_points = room
-    sc = read_scannet(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE))
+    sc = open_scene(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE), SourceConfig())
     agree, total = 0, 0
     for fid in sc.frame_ids[::3]:
         frame = sc.load_frame(fid)
@@ -55,7 +55,7 @@ def test_frame_instances_match_the_exact_instance_images(room: tuple[Path, np.nd
 
 def test_fill_closes_the_gaps_between_sparse_points(room: tuple[Path, np.ndarray]) -> None:
     root, gt_points = room
-    sc = read_scannet(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE))
+    sc = open_scene(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE), SourceConfig())
     frame = sc.load_frame(sc.frame_ids[0])
     sparse = sc.points[::4]
     dots = frame_instances(sparse, gt_points[::4], frame, fill_px=0)
@@ -115,7 +115,7 @@ def test_overlay_tells_apart_labelled_unlabelled_and_empty() -> None:
 
 def test_camera_views_sheet_size(room: tuple[Path, np.ndarray]) -> None:
     root, gt_points = room
-    sc = read_scannet(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE))
+    sc = open_scene(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE), SourceConfig())
     names = [""] * int(gt_points.max())
     jpg = camera_views(sc, gt_points, sc.frame_ids, names, config=ViewsConfig(frames=5))
     assert jpg is not None
@@ -147,14 +147,14 @@ def test_cli_writes_the_sheet_and_views_0_removes_it(
 def test_sheet_from_the_segmentations_own_projections(room: tuple[Path, np.ndarray]) -> None:
     """With the segmentation's observations nothing is projected again, and with exact
     poses the sheet is the same as one projected afresh."""
+    from re0.config import RunConfig
     from re0.masks.providers import make_provider
-    from re0.pipeline import SegmentConfig, segment
+    from re0.pipeline import segment
 
     root, _ = room
-    cfg = SegmentConfig()
+    cfg = RunConfig()
     cfg.read = ReadConfig(frame_step=2, min_frames=0, size=SIZE)
-    cfg.apply_method()
-    sc = read_scannet(root, cfg.read)
+    sc = open_scene(root, cfg.read, SourceConfig())
     res = segment(sc, make_provider("oracle", sc), cfg, progress=False)
     names = [""] * res.n_instances
     own = camera_views(sc, res.point_instance, res.frame_ids, names, cfg.projection,

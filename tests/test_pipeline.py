@@ -10,6 +10,7 @@ import pytest
 from scenes import plane_scene
 
 from re0.cli import main
+from re0.config import RunConfig
 from re0.masks.providers import (
     NoiseConfig,
     OracleProvider,
@@ -17,16 +18,16 @@ from re0.masks.providers import (
     perturb_labels,
     write_label_png,
 )
-from re0.pipeline import SegmentConfig, segment
-from re0.scene.config import ReadConfig
-from re0.scene.scannet import read_scannet
+from re0.pipeline import segment
+from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.readers import open_scene
 from re0.scene.types import SceneError
 
 
 def test_oracle_on_plane_splits_at_the_mask_border(tmp_path: Path) -> None:
     root = plane_scene(tmp_path / "p", frames=4)
-    sc = read_scannet(root, ReadConfig(frame_step=1, size=(24, 32)))
-    res = segment(sc, OracleProvider(sc), SegmentConfig(), progress=False)
+    sc = open_scene(root, ReadConfig(frame_step=1, size=(24, 32)), SourceConfig())
+    res = segment(sc, OracleProvider(sc), RunConfig(), progress=False)
     assert res.n_instances == 2
     x = sc.points[:, 0]
     left = np.bincount(res.point_instance[x < -0.1]).argmax()
@@ -47,7 +48,7 @@ def test_precomputed_masks_any_size_nearest(tmp_path: Path) -> None:
         lab = np.zeros((48, 64), np.int32)
         lab[:, 32:] = 300  # uint16 ids survive
         write_label_png(mdir / f"{t}.png", lab)
-    sc = read_scannet(root, ReadConfig(frame_step=1, size=(24, 32)))
+    sc = open_scene(root, ReadConfig(frame_step=1, size=(24, 32)), SourceConfig())
     lab = PrecomputedProvider(mdir, sc)(sc.load_frame(0))
     assert lab.shape == (24, 32) and set(np.unique(lab)) == {0, 300}
     (mdir / "1.png").unlink()
@@ -206,10 +207,10 @@ def test_point_cloud_with_nans_or_no_points(tmp_path: Path) -> None:
     write_ply(ply, np.array([[0, 0, np.nan]], np.float32), np.zeros((1, 3), np.uint8))
     exact = ReadConfig(frame_step=1, min_frames=0)  # two frames: no step warning
     with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
-        read_scannet(root, exact)
+        open_scene(root, exact, SourceConfig())
     write_ply(ply, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
     with pytest.raises(SceneError, match=r"p_vh_clean_2\.ply"):
-        read_scannet(root, exact)
+        open_scene(root, exact, SourceConfig())
 
 
 def test_no_instance_left_writes_empty_outputs(tmp_path: Path) -> None:

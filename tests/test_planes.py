@@ -103,23 +103,25 @@ def test_diagnostics_count_splits_and_merges() -> None:
 
 
 def test_paper_method_and_flag_switch_it_off() -> None:
-    from re0.cli import build_parser, segment_config
-    from re0.pipeline import SegmentConfig
+    from re0.cli import build_parser
+    from re0.cli.options import run_config
+    from re0.config import RunConfig
 
-    assert SegmentConfig().planes.enabled
-    assert not SegmentConfig(method="paper").apply_method().planes.enabled
+    assert RunConfig().planes.enabled
+    assert not RunConfig.preset("paper").planes.enabled
     args = build_parser().parse_args(["segment", "S", "--out", "O", "--no-planes"])
-    assert not segment_config(args).planes.enabled
+    assert not run_config(args).planes.enabled
 
 
 def test_min_frames_flag_holds_for_both_methods() -> None:
     """--method paper reads exactly every frame-step-th frame unless --min-frames is
     given; given, it holds, so both methods can be timed on the same views."""
-    from re0.cli import build_parser, segment_config
+    from re0.cli import build_parser
+    from re0.cli.options import run_config
 
     def read_min(*extra: str) -> int:
         args = build_parser().parse_args(["segment", "S", "--out", "O", *extra])
-        return int(segment_config(args).read.min_frames)
+        return int(run_config(args).read.min_frames)
 
     assert read_min() == 50
     assert read_min("--method", "paper") == 0

@@ -12,6 +12,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from re0.cli import main
+from re0.config import RunConfig
 from re0.lift.registration import (
     RegistrationConfig,
     check_poses,
@@ -21,9 +22,9 @@ from re0.lift.registration import (
     rigid_motion,
 )
 from re0.masks.providers import OracleProvider
-from re0.pipeline import SegmentConfig, segment
-from re0.scene.config import ReadConfig
-from re0.scene.scannet import read_scannet
+from re0.pipeline import segment
+from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.readers import open_scene
 from re0.scene.synth import SynthConfig, write_scene
 from re0.scene.types import Scene
 
@@ -37,7 +38,7 @@ def room_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def room(room_dir: Path) -> Scene:
-    return read_scannet(room_dir, ReadConfig(frame_step=3, min_frames=0))
+    return open_scene(room_dir, ReadConfig(frame_step=3, min_frames=0), SourceConfig())
 
 
 def test_rigid_motion_is_a_rotation_by_the_vector() -> None:
@@ -87,9 +88,8 @@ def test_segment_projects_with_the_refined_poses(room: Scene, tmp_path: Path) ->
     true = np.array([room.load_frame(f).pose[:3, 3] for f in room.frame_ids])
     cams = {}
     for on in (False, True):
-        cfg = SegmentConfig(method="re0")
+        cfg = RunConfig.preset("re0")
         cfg.read = ReadConfig(frame_step=3, min_frames=0)
-        cfg.apply_method()
         cfg.registration.enabled = on
         res = segment(noisy, OracleProvider(noisy), cfg, progress=False)
         cams[on] = np.array([o.camera for o in res.observations])
@@ -116,7 +116,9 @@ def test_segment_refines_poses_found_off_the_cloud(
     noisy = tmp_path / "noisy"
     shutil.copytree(room_dir, noisy)
     # The same perturbation as perturb_poses, written into the scan's pose files.
-    moved = perturb_poses(read_scannet(noisy, ReadConfig(frame_step=1, min_frames=0)), 1.0, 0.02)
+    moved = perturb_poses(
+        open_scene(noisy, ReadConfig(frame_step=1, min_frames=0), SourceConfig()), 1.0, 0.02
+    )
     for fid in moved.frame_ids:
         np.savetxt(noisy / "pose" / f"{fid}.txt", moved.load_frame(fid).pose)
     base = ["--quiet", "--embedder", "none", "--masks", "oracle", "--frame-step", "3"]
@@ -135,7 +137,8 @@ def test_segment_refines_poses_found_off_the_cloud(
     summary, err = run(noisy)
     assert "refining every frame" in err and summary["pose_offset"]["refined"]
     assert summary["pose_offset"]["metres"] > 0.015
-    assert summary["seconds"]["register"] > 0 and summary["config"]["registration"]["enabled"]
+    # The config recorded is the one given (the check decides again on a replay).
+    assert summary["seconds"]["register"] > 0 and summary["config"]["refine_poses"] == "auto"
     # Kept as given on request; forced without a check.
     summary, err = run(noisy, "--no-refine-poses")
     assert "pose_offset" not in summary and "register" not in summary["seconds"]

@@ -9,14 +9,15 @@ import pytest
 from PIL import Image
 from scenes import plane_scene
 
-from re0.scene.config import ReadConfig, parse_size
-from re0.scene.scannet import frame_stride, read_scannet
+from re0.scene.config import ReadConfig, SourceConfig, parse_size
+from re0.scene.readers import open_scene
+from re0.scene.selection import frame_stride
 from re0.scene.types import Intrinsics, SceneError
 
 
 def test_reads_and_resizes_to_processing_size(tmp_path: Path) -> None:
     root = plane_scene(tmp_path / "sceneA", frames=5)
-    sc = read_scannet(root, ReadConfig(frame_step=2, min_frames=0, size=(12, 16)))
+    sc = open_scene(root, ReadConfig(frame_step=2, min_frames=0, size=(12, 16)), SourceConfig())
     assert sc.name == "sceneA"
     assert sc.frame_ids == [0, 2, 4]
     assert sc.points.shape == (80 * 56, 3) and sc.points.dtype == np.float32
@@ -36,7 +37,7 @@ def test_colour_resampled_into_depth_camera(tmp_path: Path) -> None:
     # Colour at 2x the depth resolution with the same field of view: the processing
     # colour must equal a plain 2x downsample of the colour image.
     root = plane_scene(tmp_path / "s", frames=1, color_hw=(48, 64), depth_hw=(24, 32))
-    f = read_scannet(root, ReadConfig(size=(24, 32))).load_frame(0)
+    f = open_scene(root, ReadConfig(size=(24, 32)), SourceConfig()).load_frame(0)
     full = np.asarray(Image.open(root / "color" / "0.jpg"), dtype=np.float64)
     down = full.reshape(24, 2, 32, 2, 3).mean(axis=(1, 3))
     assert np.abs(f.color.astype(np.float64) - down)[2:-2, 2:-2].mean() < 4.0
@@ -52,7 +53,7 @@ def test_non_finite_pose_and_missing_depth_are_skipped(tmp_path: Path) -> None:
     np.savetxt(root / "pose" / "1.txt", np.full((4, 4), -np.inf))
     (root / "depth" / "2.png").unlink()
     with pytest.warns(UserWarning, match="skipped 2 of 4 frames"):
-        sc = read_scannet(root, ReadConfig(frame_step=1))
+        sc = open_scene(root, ReadConfig(frame_step=1), SourceConfig())
     assert sc.frame_ids == [0, 3]
     assert "non-finite" in sc.skipped[1] and "2.png" in sc.skipped[2]
 
@@ -74,7 +75,7 @@ def test_broken_frames_name_the_file(tmp_path: Path, breakage: str, match: str) 
     else:
         data = (root / "color" / "1.jpg").read_bytes()
         (root / "color" / "1.jpg").write_bytes(data[: len(data) // 3])
-    sc = read_scannet(root, ReadConfig(frame_step=1, size=(12, 16)))
+    sc = open_scene(root, ReadConfig(frame_step=1, size=(12, 16)), SourceConfig())
     with pytest.raises(SceneError, match=match):
         for _ in sc.frames():
             pass
@@ -83,7 +84,7 @@ def test_broken_frames_name_the_file(tmp_path: Path, breakage: str, match: str) 
 def test_empty_folder_and_bad_size(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(SceneError, match="no frames"):
-        read_scannet(tmp_path / "empty")
+        open_scene(tmp_path / "empty", ReadConfig(), SourceConfig(format="scannet"))
     with pytest.raises(SceneError, match="HxW"):
         parse_size("240by320")
     assert parse_size("240x320") == (240, 320)
@@ -92,8 +93,8 @@ def test_empty_folder_and_bad_size(tmp_path: Path) -> None:
 def test_key_frames_by_camera_motion() -> None:
     import argparse
 
-    from re0.cli import parse_key_motion
-    from re0.scene.scannet import select_keyframes
+    from re0.cli.options import parse_key_motion
+    from re0.scene.selection import select_keyframes
 
     def pose(x: float, yaw_deg: float) -> np.ndarray:
         a = np.radians(yaw_deg)
@@ -130,5 +131,7 @@ def test_frame_step_shrinks_to_keep_min_frames(tmp_path: Path) -> None:
     # The reader applies it: 12 frames, step 10, at least 6 -> step 2.
     root = plane_scene(tmp_path / "s", frames=12)
     with pytest.warns(UserWarning, match="frame step 2 instead of 10"):
-        sc = read_scannet(root, ReadConfig(frame_step=10, min_frames=6, size=(12, 16)))
+        sc = open_scene(
+            root, ReadConfig(frame_step=10, min_frames=6, size=(12, 16)), SourceConfig()
+        )
     assert sc.frame_ids == [0, 2, 4, 6, 8, 10]

@@ -136,14 +136,15 @@ def test_pipeline_smooths_on_the_shipped_segments(tmp_path: Path) -> None:
 
     from scenes import plane_scene
 
+    from re0.config import RunConfig
     from re0.masks.providers import make_provider
-    from re0.pipeline import SegmentConfig, segment
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.pipeline import segment
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
 
     root = plane_scene(tmp_path / "p", frames=3)
     read = ReadConfig(frame_step=1, size=(24, 32))
-    sc = read_scannet(root, read)
+    sc = open_scene(root, read, SourceConfig())
     x = sc.points[:, 0]
     # One ScanNet segment holds the left half and a strip of the right: smoothing on it
     # must hand the strip to the left instance.
@@ -151,7 +152,7 @@ def test_pipeline_smooths_on_the_shipped_segments(tmp_path: Path) -> None:
     (root / "p_vh_clean_2.0.010000.segs.json").write_text(json.dumps({"segIndices": seg.tolist()}))
 
     def run(use: bool) -> np.ndarray:
-        cfg = SegmentConfig(embedder="none")
+        cfg = RunConfig(embedder="none")
         cfg.read = read
         cfg.hygiene.split_depth_edges = False
         cfg.superpoints.use_segs_json = use

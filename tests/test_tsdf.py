@@ -232,14 +232,14 @@ def test_a_failing_frame_loop_does_not_leave_the_tsdf_waiting(tmp_path: Path) ->
     error must come back instead of a hang."""
     import threading
 
-    from re0.pipeline import SegmentConfig, segment
+    from re0.config import RunConfig
+    from re0.pipeline import segment
 
     pts, _ = _rough_cloud()
     cols = np.full((len(pts), 3), 128, np.uint8)
     frames = {f.index: f for f in _frames()}
     scene = Scene("s", tmp_path, pts, cols, sorted(frames), frames.__getitem__)
-    cfg = SegmentConfig(method="re0")
-    cfg.apply_method()
+    cfg = RunConfig.preset("re0")
     cfg.registration.enabled = True
     cfg.superpoints.cache = False
     cfg.superpoints.flat_sample = 2000

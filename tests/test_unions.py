@@ -20,7 +20,7 @@ from re0.lift.unions import (
     union_scores,
     view_share,
 )
-from re0.outputs import write_segmentation
+from re0.outputs import Summary, write_segmentation
 
 
 def _slab(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> np.ndarray:
@@ -131,7 +131,7 @@ def test_unions_written_to_the_submission(tmp_path: Path) -> None:
     pts, lab, _ = _chairs()
     out = write_segmentation(
         tmp_path / "out", "s", pts.astype(np.float32), lab, np.array([0.9, 0.8, 0.7, 0.6]),
-        np.array([5, 5, 7, 8]), {}, {"scene": "s"},
+        np.array([5, 5, 7, 8]), {}, Summary(scene="s"),
         unions=np.array([[1, 2]]), union_scores=np.array([0.08]),
     )  # fmt: skip
     lines = Path(out["submission"]).read_text().splitlines()
@@ -165,20 +165,21 @@ def test_rescoring_only_reorders_and_unions_follow(tmp_path: Path) -> None:
     labelling: the same point groups come out, renumbered by the new scores, and the
     unions name the same groups and are scored from the new instance scores (as the
     submission recomputes them)."""
+    from re0.config import RunConfig
     from re0.masks.providers import make_provider
-    from re0.pipeline import SegmentConfig, segment
-    from re0.scene.config import ReadConfig
-    from re0.scene.scannet import read_scannet
+    from re0.pipeline import segment
+    from re0.scene.config import ReadConfig, SourceConfig
+    from re0.scene.readers import open_scene
     from re0.scene.synth import SynthConfig, write_scene
 
     root = tmp_path / "room"
     cfg_s = SynthConfig(seed=0, frames=40, color_size=(120, 160), depth_size=(60, 80))
     write_scene(root, cfg_s)
     read = ReadConfig(frame_step=1)
-    sc = read_scannet(root, read)
+    sc = open_scene(root, read, SourceConfig())
 
     def run(new: bool):  # noqa: ANN202
-        cfg = SegmentConfig(embedder="none")
+        cfg = RunConfig(embedder="none")
         cfg.read = read
         cfg.superpoints.cache = False
         cfg.filter.visibility_weight = new

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from re0.outputs import write_segmentation
+from re0.outputs import Summary, write_segmentation
 from re0.scene.types import SceneError
 from re0.view import ViewConfig, Viewer, load_result, rank, ray_pick
 
@@ -58,7 +58,7 @@ def write_result(out: Path, features: bool = True) -> Path:
     arrays = {"frame_ids": np.arange(3, dtype=np.int32)}
     if features:
         arrays["features"] = np.eye(4, dtype=np.float32)
-    summary = {"scene": "boxes", "embedder": "toy", "counts": {"instances": 4}}
+    summary = Summary(scene="boxes", semantics={"embedder": "toy"}, counts={"instances": 4})
     write_segmentation(out, "boxes", points, inst, np.array([0.9, 0.8, 0.7, 0.6]),
                        np.array([2, 4, 5, 7]), arrays, summary)  # fmt: skip
     return out

@@ -1,8 +1,10 @@
 """``re0 batch``: many scenes as Ray tasks, resumable, one failure never stops the rest.
 
-Every scene folder under ROOT is one task that runs exactly what ``re0 segment`` runs,
-into ``OUTROOT/<scene>/``. A scene whose ``summary.json`` carries the same fingerprint
-(inputs' names, sizes and modification times, the full config, the re0 version) is
+Every scene folder under ROOT is one task that runs exactly what ``re0 segment`` runs
+(:func:`re0.run.segment_scene` with the batch's :class:`~re0.config.RunConfig`), into
+``OUTROOT/<scene>/``. A scene whose ``summary.json`` carries the same fingerprint
+(inputs' names, sizes and modification times, the full config, the files the config's
+mask provider and embedder declare they read, the re0 version) is
 skipped: its status is ``cached`` and it costs no computation. Masks of model-backed
 providers come from the on-disk mask cache, so a rerun after a crash recomputes only
 the 3D stages of the scenes that had not finished. Outputs are committed atomically per
@@ -11,7 +13,6 @@ scene (``re0.outputs``), so a killed run leaves every scene either done or untou
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from re0 import __version__
+from re0.config import RunConfig
 from re0.scene.types import SceneError
 
 
@@ -83,24 +85,34 @@ def find_scenes(root: Path, fmt: str = "auto") -> list[Path]:
     return scenes
 
 
-def fingerprint(scene_dir: Path, options: dict[str, Any]) -> str:
+def config_files(config: RunConfig) -> list[Path]:
+    """Files outside the scans that a run's result depends on, as the registered specs
+    of its mask provider and embedder declare them."""
+    from re0.masks.providers import provider_spec
+    from re0.registry import EMBEDDERS, split_spec
+
+    files: list[Path] = []
+    if config.masks:
+        spec, arg = provider_spec(config.masks)
+        files += spec.files(arg)
+    name, arg = split_spec(config.embedder)
+    files += EMBEDDERS.get(name).files(arg)
+    return files
+
+
+def fingerprint(scene_dir: Path, config: RunConfig) -> str:
     """Hash of what a scene's result depends on: input files (name, size, mtime), the
-    options, the contents of a ``--vocab`` file and the files of a local ``--embedder
-    clip:DIR``, the re0 version. Cheap: no scene file contents are read."""
+    config's dict, the contents of the files it names (:func:`config_files`), the re0
+    version. Cheap: no scene file contents are read."""
     h = hashlib.sha256()
     h.update(__version__.encode())
-    h.update(json.dumps(options, sort_keys=True, default=str).encode())
-    # Files that options name: a vocabulary's contents, a local CLIP folder's files.
-    vocab = options.get("vocab")
-    if vocab and Path(vocab).is_file():
-        h.update(Path(vocab).read_bytes())
-    embedder = str(options.get("embedder") or "")
-    clip_dir = Path(embedder[5:]).expanduser() if embedder.startswith("clip:") else None
-    if clip_dir is not None and clip_dir.is_dir():
-        for p in sorted(clip_dir.iterdir()):
-            if p.is_file():
-                st = p.stat()
-                h.update(f"clip/{p.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    h.update(json.dumps(config.to_dict(), sort_keys=True).encode())
+    if config.vocab and Path(config.vocab).is_file():
+        h.update(Path(config.vocab).read_bytes())
+    for p in config_files(config):  # model folders can be large: their stats, not bytes
+        if p.is_file():
+            st = p.stat()
+            h.update(f"{p}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     for dirpath, dirnames, filenames in os.walk(scene_dir):
         dirnames.sort()
         for name in sorted(filenames):
@@ -110,34 +122,34 @@ def fingerprint(scene_dir: Path, options: dict[str, Any]) -> str:
     return h.hexdigest()[:32]
 
 
-def _is_done(out: Path, fp: str) -> dict[str, Any] | None:
+def _is_done(out: Path, fp: str) -> int | None:
+    """The instance count of a finished scene whose fingerprint is ``fp``, else None."""
+    from re0.outputs import read_summary
+
     try:
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
+        summary = read_summary(out)
+    except SceneError:
         return None
-    if summary.get("fingerprint") != fp:
+    if summary.fingerprint != fp:
         return None
-    if not all(Path(p).exists() for p in summary.get("outputs", {}).values()):
+    if not all(Path(p).exists() for p in summary.outputs.values()):
         return None
-    return dict(summary)
+    return int(summary.counts["instances"])
 
 
-def process_scene(scene_dir: Path, out: Path, options: dict[str, Any]) -> SceneStatus:
+def process_scene(scene_dir: Path, out: Path, config: RunConfig) -> SceneStatus:
     """Segment one scene (or find it done); never raises for a bad scene."""
-    from re0.cli import run_segment
+    from re0.run import segment_scene
 
     name = scene_dir.name
     t0 = time.perf_counter()
     try:
-        fp = fingerprint(scene_dir, options)
+        fp = fingerprint(scene_dir, config)
         done = _is_done(out, fp)
         if done is not None:
-            return SceneStatus(name, "cached", 0.0, done["counts"]["instances"], out=str(out))
-        args = argparse.Namespace(**options)
-        summary = run_segment(scene_dir, out, args, fingerprint=fp)
-        return SceneStatus(
-            name, "done", time.perf_counter() - t0, summary["counts"]["instances"], out=str(out)
-        )
+            return SceneStatus(name, "cached", 0.0, done, out=str(out))
+        result = segment_scene(scene_dir, out, config, quiet=True, fingerprint=fp)
+        return SceneStatus(name, "done", time.perf_counter() - t0, result.n_instances, out=str(out))
     except SceneError as err:
         return SceneStatus(name, "failed", time.perf_counter() - t0, error=str(err))
     except Exception as err:  # noqa: BLE001 - isolate any failure of one scene
@@ -169,7 +181,7 @@ def _ray_init(cfg: BatchConfig, workers: int) -> Any:
 def run_batch(
     scenes: list[Path],
     out_root: Path,
-    options: dict[str, Any],
+    config: RunConfig,
     cfg: BatchConfig,
     progress: Any = None,
 ) -> list[SceneStatus]:
@@ -190,14 +202,14 @@ def run_batch(
 
     if workers <= 1 and not cfg.ray_address:
         for s in scenes:
-            results.append(process_scene(s, out_root / s.name, options))
+            results.append(process_scene(s, out_root / s.name, config))
             report()
         return results
 
     ray = _ray_init(cfg, workers)
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(process_scene)
-        pending = [task.remote(s, out_root / s.name, options) for s in scenes]
+        pending = [task.remote(s, out_root / s.name, config) for s in scenes]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for ref in ready:

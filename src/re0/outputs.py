@@ -12,11 +12,14 @@ import json
 import os
 import shutil
 import tempfile
+import zipfile
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from re0 import __version__
 from re0.lift.filter import instance_groups
 from re0.lift.unions import union_masks
 from re0.pictures import instance_colors, label_colors, topdown_marks, topdown_png
@@ -57,11 +60,11 @@ def _write_extra_plys(
     return names
 
 
-def instance_names(labels: np.ndarray, summary: dict[str, Any] | None = None) -> list[str]:
-    """Label name per instance: ``summary["instances"][i]["name"]`` (semantics writes
-    them, for any vocabulary), else the ScanNet200 name of each class id ("" = none)."""
+def instance_names(labels: np.ndarray, listed: list[dict[str, Any]] | None = None) -> list[str]:
+    """Label name per instance: ``listed[i]["name"]`` (``Summary.instances``: semantics
+    writes them, for any vocabulary), else the ScanNet200 name of each class id ("" =
+    none)."""
     k = int(np.asarray(labels).shape[0])
-    listed = (summary or {}).get("instances")
     if isinstance(listed, list) and len(listed) == k and all(isinstance(e, dict) for e in listed):
         return [str(e.get("name") or "") for e in listed]
     from re0.evaluate.classes import SCANNET200_CLASSES
@@ -82,8 +85,6 @@ def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     """An ``.npz`` (deflated zip of ``.npy`` members) that ``np.load`` reads, byte-identical
     for identical arrays: ``np.savez_compressed`` stamps each member with the current time,
     which would make reruns differ."""
-    import zipfile
-
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(arrays):
@@ -125,7 +126,7 @@ def write_segmentation(
     scores: np.ndarray,
     labels: np.ndarray | None,
     arrays: dict[str, np.ndarray],
-    summary: dict[str, Any],
+    summary: Summary,
     *,
     fused_colors: np.ndarray | None = None,
     export_instances: bool = False,
@@ -149,8 +150,8 @@ def write_segmentation(
         ScanNet200 class id per instance (0 = unknown, before semantics).
     arrays : dict
         Extra arrays for ``instances.npz``.
-    summary : dict
-        Contents of ``summary.json`` (paths written are added).
+    summary : Summary
+        Contents of ``summary.json`` (the paths written are added).
     fused_colors : (N, 3) uint8, optional
         The scene's own colours when its cloud was fused from depth: ``points`` with
         them are written as ``<scene>_fused.ply``, the cloud the other outputs index.
@@ -213,7 +214,7 @@ def write_segmentation(
         names["ply"] = out / f"{scene_name}_instances.ply"
         names.update(_write_extra_plys(stage, out, scene_name, points, point_instance, lab,
                                        colors, fused_colors, export_instances))  # fmt: skip
-        marks = topdown_marks(points, point_instance, instance_names(lab, summary))
+        marks = topdown_marks(points, point_instance, instance_names(lab, summary.instances))
         topdown = topdown_png(points, colors, marks=marks)
         _write_bytes(stage / f"{scene_name}_topdown.png", topdown)
         names["topdown"] = out / f"{scene_name}_topdown.png"
@@ -222,9 +223,10 @@ def write_segmentation(
             names["views"] = out / f"{scene_name}_views.jpg"
         else:  # an earlier run's sheet would show other instances
             (out / f"{scene_name}_views.jpg").unlink(missing_ok=True)
-        summary = dict(summary)
-        summary["outputs"] = {key: str(p) for key, p in names.items()}
-        _write_bytes(stage / "summary.json", json.dumps(summary, indent=2).encode())
+        outputs = {key: str(p) for key, p in names.items()}
+        outputs["summary"] = str(out / "summary.json")
+        summary = replace(summary, outputs=outputs)
+        _write_bytes(stage / "summary.json", json.dumps(summary.to_dict(), indent=2).encode())
 
         # Commit: summary.json first removed, then everything moved, summary.json last.
         final_summary = out / "summary.json"
@@ -248,3 +250,198 @@ def write_segmentation(
         shutil.rmtree(stage, ignore_errors=True)
     names["summary"] = out / "summary.json"
     return names
+
+
+# --------------------------------------------------------------------------- reading back
+
+SCHEMA_VERSION = 1
+"""Version of the ``summary.json`` layout; ``read_result`` reads this one and 0.13's."""
+
+OLDEST_READ = (0, 13)
+"""The oldest re0 version whose output folders :func:`read_result` reads."""
+
+
+@dataclass
+class Summary:
+    """``summary.json``: what a run read, did and wrote. Written by :func:`re0.run.segment_scene`,
+    read by :func:`read_result` (and so by ``re0 query``, ``re0 view`` and ``re0 batch``)."""
+
+    scene: str
+    re0_version: str = __version__
+    scene_dir: str = ""
+    format: str = "scannet"
+    point_cloud: str = ""
+    """The cloud file the outputs index, or ``fused from depth``."""
+    masks: str = ""
+    """The mask provider spec used (the default resolved)."""
+    counts: dict[str, int] = field(default_factory=dict)
+    superpoints: str = "off"
+    """Where the superpoints came from (``re0.pipeline.SUPERPOINT_SOURCES``)."""
+    seconds: dict[str, float] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+    """The :class:`re0.config.RunConfig` of the run, as a dict: ``--config`` replays it."""
+    skipped_frames: dict[str, str] = field(default_factory=dict)
+    fingerprint: str | None = None
+    """Hash of the inputs and config (``re0 batch`` skips a scene whose hash is unchanged)."""
+    semantics: dict[str, Any] | None = None
+    """Embedder, vocabulary and fusion counts; None without semantics."""
+    instances: list[dict[str, Any]] = field(default_factory=list)
+    """One entry per instance with semantics (id, label, name, confidence...)."""
+    pose_offset: dict[str, Any] | None = None
+    """What the pose check measured (degrees, metres, frames, refined); None unchecked."""
+    outputs: dict[str, str] = field(default_factory=dict)
+    """Paths written, by kind (npz, submission, ply, topdown, views, summary...)."""
+    schema: int = SCHEMA_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        data = {"re0_version": self.re0_version, **asdict(self)}
+        for key in ("semantics", "pose_offset"):
+            if data[key] is None:
+                del data[key]
+        if not data["instances"]:
+            del data["instances"]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: Path) -> Summary:
+        """Parse a summary dict; a folder of another version is a one-line error."""
+        version = str(data.get("re0_version", "?"))
+        schema = data.get("schema", 0)
+        if not isinstance(schema, int) or schema > SCHEMA_VERSION:
+            raise SceneError(
+                f"{where}: written by re0 {version} (summary schema {schema}); this re0 "
+                f"{__version__} reads schema {SCHEMA_VERSION} and older: upgrade re0"
+            )
+        if schema == 0 and _version_tuple(version) < OLDEST_READ:
+            raise SceneError(
+                f"{where}: written by re0 {version}; re0 {__version__} reads output folders "
+                f"of re0 {'.'.join(map(str, OLDEST_READ))} and newer: segment the scan again"
+            )
+        names = {f.name for f in fields(cls)}
+        known = {k: v for k, v in data.items() if k in names}
+        known["schema"] = SCHEMA_VERSION
+        try:
+            return cls(**known)
+        except TypeError as err:
+            raise SceneError(f"{where}: incomplete summary ({err})") from err
+
+    @property
+    def embedder(self) -> str | None:
+        """The embedder spec that made the features (None without semantics)."""
+        spec = (self.semantics or {}).get("embedder") or self.config.get("embedder")
+        return str(spec) if spec and spec != "none" else None
+
+    def run_config(self) -> Any:
+        """The run's :class:`re0.config.RunConfig`; settings an older version had and
+        this one dropped are left out."""
+        from re0.config import RunConfig
+
+        config = dict(self.config)
+        config["masks"] = self.masks
+        return RunConfig.from_dict(config, strict=self.re0_version == __version__)
+
+
+def _version_tuple(version: str) -> tuple[int, ...]:
+    parts = []
+    for p in version.split(".")[:3]:
+        digits = "".join(c for c in p if c.isdigit())
+        parts.append(int(digits) if digits else 0)
+    return tuple(parts)
+
+
+@dataclass
+class Result:
+    """One scene's segmentation, as :func:`re0.segment_scene` returns it and
+    :func:`read_result` reads it back from the output folder.
+
+    Attributes
+    ----------
+    point_instance : (N,) int32
+        Instance of each point, 1..K (by descending score), 0 = none.
+    scores : (K,) float32
+        Submission confidence of each instance (row k-1 for instance k).
+    labels : (K,) int32
+        Class id of each instance (0 = unknown, e.g. without semantics).
+    features : (K, D) float32 or None
+        L2-normalised image-text feature of each instance, None without semantics.
+    summary : Summary
+        ``summary.json``.
+    arrays : dict of str to ndarray
+        Every array of ``instances.npz`` (unions, view frames and boxes...).
+    out : Path
+        The output folder.
+    """
+
+    point_instance: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+    features: np.ndarray | None
+    summary: Summary
+    arrays: dict[str, np.ndarray]
+    out: Path
+
+    @property
+    def n_instances(self) -> int:
+        return int(self.scores.shape[0])
+
+    @property
+    def scene(self) -> str:
+        return self.summary.scene
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Result):
+            return NotImplemented
+        same = self.arrays.keys() == other.arrays.keys() and all(
+            np.array_equal(v, other.arrays[k]) for k, v in self.arrays.items()
+        )
+        return same and self.summary == other.summary
+
+
+def read_summary(out: Path | str) -> Summary:
+    """``OUT/summary.json``, typed; one-line errors naming the file."""
+    path = Path(out) / "summary.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise SceneError(f"{path}: missing (is {out} an output folder of re0 segment?)") from err
+    except (OSError, ValueError, UnicodeDecodeError) as err:
+        raise SceneError(f"{path}: not valid JSON") from err
+    if not isinstance(data, dict):
+        raise SceneError(f"{path}: not a re0 summary")
+    return Summary.from_dict(data, path)
+
+
+def read_result(out: Path | str) -> Result:
+    """The :class:`Result` in an output folder of ``re0 segment`` (this version's or 0.13's).
+
+    Examples
+    --------
+    >>> import re0                                     # doctest: +SKIP
+    >>> result = re0.read_result("out/scene0470_00")   # doctest: +SKIP
+    >>> result.n_instances, result.point_instance.shape  # doctest: +SKIP
+    (52, (237360,))
+    """
+    out = Path(out)
+    summary = read_summary(out)
+    npz = out / "instances.npz"
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError as err:
+        raise SceneError(f"{npz}: missing") from err
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise SceneError(f"{npz}: unreadable ({err})") from err
+    try:
+        point_instance, scores = arrays["point_instance"], arrays["scores"]
+    except KeyError as err:
+        raise SceneError(f"{npz}: no {err.args[0]} array") from err
+    k = int(scores.shape[0])
+    labels = arrays.get("labels", np.zeros(k, np.int32))
+    features = arrays.get("features")
+    if labels.shape != (k,):
+        raise SceneError(f"{npz}: labels must have {k} entries, got {labels.shape}")
+    if features is not None and (features.ndim != 2 or features.shape[0] != k):
+        raise SceneError(f"{npz}: features must be K x D with K = {k}, got {features.shape}")
+    if int(point_instance.max(initial=0)) > k:
+        raise SceneError(f"{npz}: point_instance refers to instance > {k}")
+    return Result(point_instance, scores, labels, features, summary, arrays, out)

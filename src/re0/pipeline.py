@@ -10,16 +10,16 @@ import dataclasses
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from re0.arrays import PointGrid, unique_ids
+from re0.config import RunConfig
 from re0.lift.align import AlignConfig, align
 from re0.lift.filter import (
-    FilterConfig,
     fill_grid,
     fill_unassigned,
     filter_small,
@@ -28,15 +28,14 @@ from re0.lift.filter import (
 )
 from re0.lift.merge import (
     FrameObservation,
-    MergeConfig,
     frame_table,
     instance_scores,
     mean_visibility,
     merge_instances,
     pair_views,
 )
-from re0.lift.planes import PlaneConfig, detach_from_planes
-from re0.lift.projection import ProjectionConfig, project
+from re0.lift.planes import detach_from_planes
+from re0.lift.projection import project
 from re0.lift.registration import RegistrationConfig, refine_pose
 from re0.lift.superpoints import (
     SuperpointConfig,
@@ -45,89 +44,14 @@ from re0.lift.superpoints import (
     read_segs_json,
     smooth_labels,
 )
-from re0.lift.unions import UnionConfig, contact_grid, union_proposals
+from re0.lift.unions import contact_grid, union_proposals
 from re0.lift.votes import VoteTable
 from re0.masks.base import MaskProvider
-from re0.masks.hygiene import HygieneConfig, clean_labels
-from re0.pictures import ViewsConfig
-from re0.scene.readers import SourceConfig
-from re0.scene.scannet import ReadConfig
+from re0.masks.hygiene import clean_labels
 from re0.scene.types import Frame, Scene, SceneError
-from re0.semantics.fusion import FusionConfig
-from re0.semantics.structure import StructureConfig
 
-METHODS = ("re0", "paper")
 LIFT_STAGES = ("register", "project", "align", "superpoints", "merge", "planes", "filter", "unions")
 """The 3D stages' keys in ``SegmentResult.seconds`` (besides ``read`` and ``masks``)."""
-
-
-@dataclass
-class SegmentConfig:
-    """All settings of ``re0 segment``, one dataclass per stage."""
-
-    method: str = "re0"
-    """``re0`` (improved defaults) or ``paper`` (the paper's text: merge on any single frame)."""
-
-    read: ReadConfig = field(default_factory=ReadConfig)
-    source: SourceConfig = field(default_factory=SourceConfig)
-    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
-    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
-    align: AlignConfig = field(default_factory=AlignConfig)
-    merge: MergeConfig = field(default_factory=MergeConfig)
-    filter: FilterConfig = field(default_factory=FilterConfig)
-    superpoints: SuperpointConfig = field(default_factory=SuperpointConfig)
-    hygiene: HygieneConfig = field(default_factory=HygieneConfig)
-    planes: PlaneConfig = field(default_factory=PlaneConfig)
-    unions: UnionConfig = field(default_factory=UnionConfig)
-    fusion: FusionConfig = field(default_factory=FusionConfig)
-    structure: StructureConfig = field(default_factory=StructureConfig)
-    views: ViewsConfig = field(default_factory=ViewsConfig)
-
-    embedder: str = "packaged"
-    """Image-text embedder for instance features and labels: ``packaged`` (offline,
-    ImageNet classifier bridged into MiniLM text space), ``clip:NAME_OR_DIR`` (a Hugging
-    Face CLIP from a local folder or hub id) or ``none`` (no semantics, labels 0)."""
-
-    vocab: str | None = None
-    """Class names for labels, one per line or ``id<TAB>name``; plain names get ids
-    1..C in file order (None: ScanNet200's 200 classes with their ids)."""
-
-    confidence: str = "instance"
-    """Submission confidence (the score every ScanNet AP ranks by): ``instance`` (the 3D
-    instance score) or ``product`` (instance score x label score). Measured with the
-    packaged embedder, the product leaves class-aware mAP unchanged and costs 0.01-0.03
-    class-agnostic AP and mAP_GT, so ``instance`` is the default; ``product`` is for an
-    embedder whose label scores are worth ranking by (CLIP)."""
-
-    def apply_method(self) -> SegmentConfig:
-        """Set the stage settings that differ between methods."""
-        if self.method not in METHODS:
-            raise SceneError(f"--method {self.method!r}: choose from {', '.join(METHODS)}")
-        if self.confidence not in ("instance", "product"):
-            raise SceneError(f"--confidence {self.confidence!r}: choose instance or product")
-        if self.method == "paper":
-            self.merge.min_support_ratio = 0.0
-            self.merge.min_support = 1
-            self.align.exclusive = False
-            self.align.min_labelled = -1.0
-            self.align.k_cover = 0.0
-            self.align.passes = 1
-            self.filter.fill_radius = 0.0
-            self.filter.size_scale = 0.0
-            self.filter.visibility_weight = False
-            self.superpoints.enabled = False
-            self.hygiene.split_depth_edges = False
-            self.hygiene.split_corners = False
-            self.planes.enabled = False
-            self.unions.enabled = False
-            self.unions.neighbour_penalty = 0.0
-            self.unions.part_penalty = 0.0
-            self.structure.enabled = False
-            self.read.min_frames = 0
-        return self
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass
@@ -194,9 +118,8 @@ def _batches(frames: Iterator[Frame], size: int) -> Iterator[list[Frame]]:
 
 
 def _predict(provider: MaskProvider, frames: list[Frame]) -> list[np.ndarray]:
-    batch_fn = getattr(provider, "predict_batch", None)
-    if batch_fn is not None and len(frames) > 1:
-        return list(batch_fn(frames))
+    if len(frames) > 1:
+        return list(provider.predict_batch(frames))
     return [provider(f) for f in frames]
 
 
@@ -228,7 +151,7 @@ def realign(
 
 def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame, np.ndarray]]:
     """Frames with their label images, in chunks the provider prefers."""
-    size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
+    size = max(1, int(provider.frames_per_encoder))
     for batch in _batches(scene.frames(), size):
         yield from zip(batch, _predict(provider, batch), strict=True)
 
@@ -313,9 +236,7 @@ def _smoothing(config: SuperpointConfig, source: str) -> SuperpointConfig:
     return config
 
 
-def _scene_grids(
-    points: np.ndarray, cfg: SegmentConfig
-) -> tuple[PointGrid | None, PointGrid | None]:
+def _scene_grids(points: np.ndarray, cfg: RunConfig) -> tuple[PointGrid | None, PointGrid | None]:
     """The cloud's cells for the fill and for the unions' contact test (None where that
     stage is off)."""
     fill = fill_grid(points, cfg.filter.fill_radius) if cfg.filter.fill_radius > 0 else None
@@ -329,7 +250,7 @@ _FrameJobs = tuple[Frame, Future[np.ndarray], Future[np.ndarray] | None]
 def _cleaned_batches(
     scene: Scene,
     provider: MaskProvider,
-    cfg: SegmentConfig,
+    cfg: RunConfig,
     seconds: dict[str, float],
     hygiene: ThreadPoolExecutor,
     register: Callable[[Frame], np.ndarray] | None = None,
@@ -339,7 +260,7 @@ def _cleaned_batches(
     the next one's hygiene is queued, so the second thread cleans batch k + 1 while the
     caller projects and aligns batch k (within one batch its first frame would otherwise
     always wait for its own cleaning)."""
-    batch_size = max(1, int(getattr(provider, "frames_per_encoder", 1)))
+    batch_size = max(1, int(provider.frames_per_encoder))
     ahead: list[_FrameJobs] | None = None
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
         t0 = time.perf_counter()
@@ -391,7 +312,7 @@ def _frame_loop(
     scene: Scene,
     provider: MaskProvider,
     points: np.ndarray,
-    cfg: SegmentConfig,
+    cfg: RunConfig,
     votes: VoteTable,
     observations: list[FrameObservation],
     seconds: dict[str, float],
@@ -437,7 +358,7 @@ def _frame_loop(
 def segment(
     scene: Scene,
     provider: MaskProvider,
-    config: SegmentConfig | None = None,
+    config: RunConfig | None = None,
     progress: bool | None = None,
 ) -> SegmentResult:
     """Run the 3D stages of the paper (section 3.2-3.3) on one scene.
@@ -448,11 +369,11 @@ def segment(
     provider : MaskProvider
         2D masks per frame. Providers with ``predict_batch`` get frames in chunks of
         ``provider.frames_per_encoder`` (several frames share one encoder run).
-    config : SegmentConfig
+    config : RunConfig
     progress : bool or None
         Show a progress bar (None: only on a terminal).
     """
-    cfg = config or SegmentConfig()
+    cfg = config or RunConfig()
     # "register" is an opt-in stage: reported only when it runs.
     stages = [k for k in LIFT_STAGES if k != "register" or cfg.registration.enabled]
     seconds = dict.fromkeys(("read", "masks", *stages), 0.0)

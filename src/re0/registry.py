@@ -40,10 +40,12 @@ def split_spec(spec: str) -> tuple[str, str | None]:
 class Registry(Generic[S]):
     """Specs by name, filled by built-ins and by the entry points of ``group``."""
 
-    def __init__(self, kind: str, group: str, flag: str) -> None:
+    def __init__(self, kind: str, group: str, flag: str, builtins: str) -> None:
         self.kind = kind
         self.group = group
         self.flag = flag
+        self.builtins = builtins
+        """The module that registers the built-ins, imported like a plug-in's."""
         self._specs: dict[str, S] = {}
         self._plugins_loaded = False
 
@@ -62,11 +64,12 @@ class Registry(Generic[S]):
         self._specs.pop(name, None)
 
     def load_plugins(self) -> None:
-        """Import the modules of this registry's entry points, once. A plugin that
-        fails to load is a warning naming it, never a failed run of the others."""
+        """Import the built-ins' module, then the modules of this registry's entry points,
+        once. A plugin that fails to load is a warning naming it, never a failed run."""
         if self._plugins_loaded:
             return
         self._plugins_loaded = True
+        importlib.import_module(self.builtins)
         for ep in importlib.metadata.entry_points(group=self.group):
             try:
                 ep.load()
@@ -255,7 +258,7 @@ def scan_layout(
     """
 
     def register(obj: Any) -> Any:
-        reader = obj() if inspect.isclass(obj) else obj
+        reader: Any = obj() if inspect.isclass(obj) else obj
         spec = ScanLayoutSpec(
             name, reader.detect, reader.list_frames, priority, help or _first_line(obj)
         )
@@ -307,11 +310,17 @@ def _first_line(obj: Any) -> str:
     return doc.strip().split("\n", 1)[0]
 
 
+# The built-ins' modules are imported by name on the first lookup, as entry points are:
+# they import this module to register, so importing them here would be a cycle.
 MASK_PROVIDERS: Registry[MaskProviderSpec] = Registry(
-    "mask provider", "re0.mask_providers", "--masks"
+    "mask provider", "re0.mask_providers", "--masks", "re0.masks.providers"
 )
-SCAN_LAYOUTS: Registry[ScanLayoutSpec] = Registry("scan layout", "re0.scan_layouts", "--format")
-EMBEDDERS: Registry[EmbedderSpec] = Registry("embedder", "re0.embedders", "--embedder")
+SCAN_LAYOUTS: Registry[ScanLayoutSpec] = Registry(
+    "scan layout", "re0.scan_layouts", "--format", "re0.scene.readers"
+)
+EMBEDDERS: Registry[EmbedderSpec] = Registry(
+    "embedder", "re0.embedders", "--embedder", "re0.semantics.embedders"
+)
 
 #: The default ``--masks``: the first of these whose spec says it is available.
 DEFAULT_MASKS = ("sam", "classical")

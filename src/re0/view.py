@@ -18,7 +18,6 @@ once. :class:`Viewer` is the testable core; :func:`serve` runs it until Ctrl-C.
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -28,7 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from re0.outputs import instance_names
+from re0.outputs import instance_names, read_result
 from re0.pictures import instance_colors, label_colors
 from re0.scene.ply import read_ply
 from re0.scene.types import SceneError
@@ -99,20 +98,9 @@ class ViewData:
         return int(self.scores.shape[0])
 
 
-def _embedder_spec(summary: dict[str, Any]) -> str | None:
-    """The embedder the scene was segmented with, wherever ``summary.json`` keeps it."""
-    config = summary.get("config") or {}
-    for where in (summary.get("semantics") or {}, summary, config.get("semantics") or {}, config):
-        spec = where.get("embedder") if isinstance(where, dict) else None
-        if isinstance(spec, str) and spec and spec != "none":
-            return spec
-        if isinstance(spec, dict) and isinstance(spec.get("spec"), str):
-            return str(spec["spec"])
-    return None
-
-
 def load_result(out: Path | str) -> ViewData:
-    """Read ``OUT/summary.json``, ``instances.npz`` and the instance PLY's positions.
+    """:func:`re0.outputs.read_result` plus the positions of the instance PLY and, where
+    the cloud they belong to is at hand, the scan's own colours.
 
     Raises
     ------
@@ -120,48 +108,18 @@ def load_result(out: Path | str) -> ViewData:
         One line naming the missing or broken file.
     """
     out = Path(out)
-    summary_path = out / "summary.json"
-    try:
-        summary = json.loads(summary_path.read_text())
-    except FileNotFoundError as err:
-        raise SceneError(
-            f"{summary_path}: missing (is {out} an output folder of re0 segment?)"
-        ) from err
-    except (ValueError, UnicodeDecodeError) as err:
-        raise SceneError(f"{summary_path}: not valid JSON") from err
-    scene = str(summary.get("scene", out.name))
-    npz_path = out / "instances.npz"
-    try:
-        npz = np.load(npz_path, allow_pickle=False)
-        point_instance = npz["point_instance"].astype(np.int32)
-        scores = npz["scores"].astype(np.float32)
-        labels = npz["labels"].astype(np.int64) if "labels" in npz.files else None
-    except FileNotFoundError as err:
-        raise SceneError(f"{npz_path}: missing") from err
-    except (OSError, ValueError, KeyError) as err:
-        raise SceneError(
-            f"{npz_path}: unreadable or without point_instance/scores ({err})"
-        ) from err
-    k = scores.shape[0]
-    if labels is None or labels.shape != (k,):
-        labels = np.zeros(k, np.int64)
-    features = None
-    if "features" in npz.files:
-        features = np.asarray(npz["features"], np.float32)
-        if features.ndim != 2 or features.shape[0] != k:
-            raise SceneError(
-                f"{npz_path}: features must be K x D with K = {k}, got {features.shape}"
-            )
+    res = read_result(out)
+    scene = res.summary.scene
     # Positions: the cloud the outputs index. The instance PLY always has them; the
     # fused PLY (mesh-free scans) or the scan's own cloud adds the scan colours.
     ply = out / f"{scene}_instances.ply"
     points, _ = read_ply(ply)
-    if points.shape[0] != point_instance.shape[0]:
+    if points.shape[0] != res.point_instance.shape[0]:
         raise SceneError(
-            f"{ply}: {points.shape[0]} points, instances.npz has {point_instance.shape[0]}"
+            f"{ply}: {points.shape[0]} points, instances.npz has {res.point_instance.shape[0]}"
         )
     rgb = None
-    for cand in (out / f"{scene}_fused.ply", Path(str(summary.get("point_cloud", "")))):
+    for cand in (out / f"{scene}_fused.ply", Path(res.summary.point_cloud)):
         if cand.name and cand.is_file():
             try:
                 p, c = read_ply(cand)
@@ -170,18 +128,17 @@ def load_result(out: Path | str) -> ViewData:
             if p.shape == points.shape:
                 rgb = c
                 break
-    if point_instance.max(initial=0) > k:
-        raise SceneError(f"{npz_path}: point_instance refers to instance > {k}")
+    labels = res.labels.astype(np.int64)
     return ViewData(
         scene=scene,
         points=points.astype(np.float32),
-        point_instance=point_instance,
-        scores=scores,
+        point_instance=res.point_instance.astype(np.int32),
+        scores=res.scores.astype(np.float32),
         labels=labels,
-        label_names=instance_names(labels, summary),
+        label_names=instance_names(labels, res.summary.instances),
         rgb=rgb,
-        features=features,
-        embedder=_embedder_spec(summary),
+        features=None if res.features is None else res.features.astype(np.float32),
+        embedder=res.summary.embedder,
     )
 
 

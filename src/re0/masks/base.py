@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -16,10 +17,39 @@ class MaskProvider(Protocol):
     processing resolution (``frame.shape``): 0 = background, 1..m = instance masks
     (ids need not be contiguous). ``provider.name`` is a short spec string;
     ``provider.cache_key()`` identifies model + config for the on-disk mask cache.
+    ``predict_batch`` labels several frames at once, ``frames_per_encoder`` at a time
+    is what the provider prefers; ``batch_dependent`` says a frame's masks depend on the
+    frames computed with it (the mask cache then keys entries by the batch).
+    :class:`ProviderBase` gives the one-frame-at-a-time defaults.
     """
 
     name: str
 
+    @property
+    def frames_per_encoder(self) -> int: ...
+
+    @property
+    def batch_dependent(self) -> bool: ...
+
     def __call__(self, frame: Frame) -> np.ndarray: ...
 
+    def predict_batch(self, frames: Sequence[Frame]) -> list[np.ndarray]: ...
+
     def cache_key(self) -> str: ...
+
+
+class ProviderBase:
+    """Defaults of :class:`MaskProvider` for a provider that labels one frame at a time."""
+
+    name = "provider"
+    frames_per_encoder = 1
+    batch_dependent = False
+
+    def __call__(self, frame: Frame) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict_batch(self, frames: Sequence[Frame]) -> list[np.ndarray]:
+        return [self(f) for f in frames]
+
+    def cache_key(self) -> str:
+        raise NotImplementedError

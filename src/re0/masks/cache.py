@@ -23,7 +23,6 @@ import os
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -147,14 +146,14 @@ class CachedProvider:
     @property
     def frames_per_encoder(self) -> int:
         """Passthrough of the wrapped provider's natural batch size (1 if it has none)."""
-        return int(getattr(self.provider, "frames_per_encoder", 1))
+        return int(self.provider.frames_per_encoder)
 
     @property
     def batch_dependent(self) -> bool:
         """The wrapped provider's masks of a frame depend on the frames computed with it
         (``sam`` tiles several frames into one encoder input, and the encoder sees across
         tile borders)."""
-        return bool(getattr(self.provider, "batch_dependent", False))
+        return bool(self.provider.batch_dependent)
 
     def entry_path(self, frame: Frame, batch: Sequence[Frame] | None = None) -> Path:
         """Where the frame's label image is cached. For a batch-dependent provider the
@@ -219,9 +218,7 @@ class CachedProvider:
         self.hits += len(frames) - len(miss)
         self.misses += len(miss)
         if miss:
-            batch: Any = getattr(self.provider, "predict_batch", None)
-            todo = [frames[i] for i in miss]
-            results = list(batch(todo)) if callable(batch) else [self.provider(f) for f in todo]
+            results = self.provider.predict_batch([frames[i] for i in miss])
             for i, lab in zip(miss, results, strict=True):
                 lab = np.asarray(lab, dtype=np.int32)
                 self._store(frames[i], lab)
@@ -237,8 +234,7 @@ class CachedProvider:
             self.hits += len(chunk)
             return [g for g in got if g is not None]
         self.misses += len(chunk)
-        compute: Any = getattr(self.provider, "predict_batch", None)
-        results = compute(chunk) if callable(compute) else [self.provider(f) for f in chunk]
+        results = self.provider.predict_batch(chunk)
         labels = [np.asarray(lab, dtype=np.int32) for lab in results]
         for f, lab, p in zip(chunk, labels, paths, strict=True):
             self._store(f, lab, p)

@@ -1,7 +1,9 @@
-"""Weight-free mask providers: precomputed label images, oracle, noisy oracle, classical.
+"""Weight-free mask providers (precomputed label images, oracle, noisy oracle,
+classical), the registration of every built-in provider, and :func:`make_provider`.
 
-A provider spec is a string: ``precomputed:DIR``, ``oracle``, ``oracle-noisy``,
-``classical`` (and ``sam`` when the model is present, see :mod:`re0.masks.sam`).
+A provider spec is a string ``NAME[:ARG]``: ``precomputed:DIR``, ``oracle``,
+``oracle-noisy``, ``classical``, ``sam`` (:mod:`re0.masks.sam`), or a name a plug-in
+registered (:mod:`re0.registry`).
 """
 
 from __future__ import annotations
@@ -11,12 +13,14 @@ import json
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from re0.lift.merge import union_min
-from re0.masks.base import MaskProvider
-from re0.masks.cache import read_label_png, write_label_png
+from re0.masks.base import MaskProvider, ProviderBase
+from re0.masks.cache import CachedProvider, read_label_png, write_label_png
+from re0.registry import DEFAULT_MASKS, MASK_PROVIDERS, MaskProviderSpec, split_spec
 from re0.scene.types import Frame, Scene, SceneError
 
 
@@ -35,7 +39,7 @@ def _key(name: str, cfg: object) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-class PrecomputedProvider:
+class PrecomputedProvider(ProviderBase):
     """Label images made elsewhere (CropFormer, SAM exports, ``re0 masks``): ``DIR/N.png``.
 
     Images of any size are resized nearest-neighbour to the processing resolution.
@@ -203,7 +207,7 @@ class ClassicalConfig:
     """How many colour levels (0..255) one metre of depth difference counts as."""
 
 
-class ClassicalProvider:
+class ClassicalProvider(ProviderBase):
     """A weight-free segmenter so any scan can be run without a model."""
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
@@ -231,23 +235,88 @@ class ClassicalProvider:
         return _key(self.name, self.config)
 
 
+def _sam(arg: str | None, scene: Scene, cfg: Any) -> MaskProvider:
+    from re0.masks.sam import make_sam_provider
+
+    return make_sam_provider(cfg.sam if cfg is not None else None)
+
+
+def _sam_present() -> bool:
+    from re0.models import list_models
+
+    return all(m["present"] and m["sha_ok"] for m in list_models())
+
+
+def _precomputed_files(arg: str | None) -> list[Path]:
+    folder = Path(arg or "")
+    return sorted(folder.glob("*.png")) if folder.is_dir() else []
+
+
+for _spec in (
+    MaskProviderSpec(
+        "sam",
+        _sam,
+        cache=True,
+        available=_sam_present,
+        help="MobileSAM automatic masks on ONNX (re0 models --fetch)",
+    ),
+    MaskProviderSpec(
+        "classical",
+        lambda a, scene, cfg: ClassicalProvider(cfg.classical if cfg else None),
+        cache=True,
+        help="Felzenszwalb segments of colour + depth, no model",
+    ),
+    MaskProviderSpec(
+        "oracle",
+        lambda a, scene, cfg: OracleProvider(scene),
+        help="the scan's ground-truth gt_masks/N.png",
+    ),
+    MaskProviderSpec(
+        "oracle-noisy",
+        lambda a, scene, cfg: NoisyOracleProvider(scene, cfg.noise if cfg else None),
+        help="the ground-truth masks split, merged, dropped and eroded (noise.*)",
+    ),
+    MaskProviderSpec(
+        "precomputed",
+        lambda a, scene, cfg: PrecomputedProvider(Path(a or ""), scene),
+        arg="DIR",
+        files=_precomputed_files,
+        help="label images made elsewhere, DIR/N.png (re0 masks writes them)",
+    ),
+):
+    MASK_PROVIDERS.add(_spec.name, _spec)
+
+
+def provider_spec(spec: str) -> tuple[MaskProviderSpec, str | None]:
+    """The registered spec of ``NAME[:ARG]`` and its argument; one-line errors for an
+    unknown name or a missing argument."""
+    name, arg = split_spec(spec)
+    found = MASK_PROVIDERS.get(name)
+    if found.arg is not None and not arg:
+        raise SceneError(f"--masks {spec!r}: {name} needs {found.usage}")
+    return found, arg
+
+
+def default_masks() -> str:
+    """The first of :data:`re0.registry.DEFAULT_MASKS` that can run here."""
+    for name in DEFAULT_MASKS:
+        if MASK_PROVIDERS.get(name).available():
+            return name
+    return DEFAULT_MASKS[-1]
+
+
+def make_provider(
+    spec: str, scene: Scene, config: Any = None, *, cache: bool = True
+) -> MaskProvider:
+    """Build the provider of ``spec`` for ``scene`` with the run's ``config``
+    (:class:`re0.config.RunConfig`; None: each provider's defaults), wrapped in the
+    on-disk mask cache where its spec asks for one (``cache=False`` recomputes and
+    overwrites the entries)."""
+    found, arg = provider_spec(spec)
+    provider: MaskProvider = found.build(arg, scene, config)
+    if found.cache:
+        return CachedProvider(provider, enabled=cache)
+    return provider
+
+
 __all__ = ["read_label_png", "write_label_png"]
-
-PROVIDERS = ("oracle", "oracle-noisy", "classical", "sam", "precomputed:DIR")
-
-
-def make_provider(spec: str, scene: Scene, noise_seed: int = 0) -> MaskProvider:
-    """Build a provider from its spec string (see module docs)."""
-    if spec.startswith("precomputed:"):
-        return PrecomputedProvider(Path(spec.split(":", 1)[1]), scene)
-    if spec == "oracle":
-        return OracleProvider(scene)
-    if spec == "oracle-noisy":
-        return NoisyOracleProvider(scene, NoiseConfig(seed=noise_seed))
-    if spec == "classical":
-        return ClassicalProvider()
-    if spec == "sam":
-        from re0.masks.sam import make_sam_provider
-
-        return make_sam_provider()
-    raise SceneError(f"--masks {spec!r}: unknown provider (choose from {', '.join(PROVIDERS)})")

@@ -34,6 +34,8 @@ import numpy as np
 from PIL import Image
 
 from re0.cachefiles import load_npy, save_npy
+from re0.registry import EMBEDDERS as EMBEDDER_SPECS
+from re0.registry import EmbedderSpec, split_spec
 from re0.scene.types import SceneError
 
 #: CLIP's RGB normalisation (on 0..1 values).
@@ -54,7 +56,6 @@ CLIP_TEMPLATES: tuple[str, ...] = (
 #: Prompt for the packaged embedder; MiniLM barely depends on the wording, one is enough.
 PACKAGED_TEMPLATES: tuple[str, ...] = ("a photo of a {}.",)
 
-EMBEDDERS = ("packaged", "clip:NAME_OR_DIR", "none")
 
 #: Modules the packaged embedder needs besides NumPy (MiniLM's weights are looked up in
 #: ``minilm.MINILM_PACKAGES``). No PyTorch: see ``semantics/effnet_onnx.py``.
@@ -563,8 +564,38 @@ class ClipEmbedder:
         return l2_normalise(per.mean(axis=1))
 
 
+def _clip_files(arg: str | None) -> list[Path]:
+    folder = Path(arg or "").expanduser()
+    return sorted(p for p in folder.iterdir() if p.is_file()) if arg and folder.is_dir() else []
+
+
+def _clip(arg: str | None, notify: Callable[[str], None] | None) -> Embedder:
+    if arg is not None and not arg:
+        raise SceneError("--embedder clip:NAME_OR_DIR: empty name")
+    return ClipEmbedder(arg or DEFAULT_CLIP)
+
+
+for _spec in (
+    EmbedderSpec(
+        "packaged",
+        lambda a, notify: PackagedEmbedder(notify=notify),
+        help="ImageNet classifier bridged into MiniLM text space, offline",
+    ),
+    EmbedderSpec(
+        "clip",
+        _clip,
+        arg="NAME_OR_DIR",
+        files=_clip_files,
+        help="a Hugging Face CLIP from a local folder (pip install 're0[clip]')",
+    ),
+    EmbedderSpec("none", lambda a, notify: None, help="no semantics: labels 0"),
+):
+    EMBEDDER_SPECS.add(_spec.name, _spec)
+
+
 def make_embedder(spec: str, notify: Callable[[str], None] | None = None) -> Embedder | None:
-    """Build an embedder from ``--embedder``: ``packaged``, ``clip[:NAME_OR_DIR]`` or ``none``.
+    """Build an embedder from ``--embedder NAME[:ARG]``: ``packaged``,
+    ``clip[:NAME_OR_DIR]``, ``none`` or a registered plug-in (:mod:`re0.registry`).
 
     ``notify`` receives one-line messages before the packaged embedder's one-off steps.
 
@@ -578,14 +609,6 @@ def make_embedder(spec: str, notify: Callable[[str], None] | None = None) -> Emb
     SceneError
         Unknown spec, or weights that cannot be loaded.
     """
-    spec = spec.strip()
-    if spec == "none":
-        return None
-    if spec == "packaged":
-        return PackagedEmbedder(notify=notify)
-    if spec == "clip" or spec.startswith("clip:"):
-        name = spec.split(":", 1)[1] if ":" in spec else DEFAULT_CLIP
-        if not name:
-            raise SceneError("--embedder clip:NAME_OR_DIR: empty name")
-        return ClipEmbedder(name)
-    raise SceneError(f"--embedder {spec!r}: choose from {', '.join(EMBEDDERS)}")
+    name, arg = split_spec(spec.strip())
+    made: Embedder | None = EMBEDDER_SPECS.get(name).build(arg, notify)
+    return made

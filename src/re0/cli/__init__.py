@@ -1,0 +1,55 @@
+"""The ``re0`` command line: thin wrappers that parse, call the library and print.
+
+Errors meant for users (:class:`re0.scene.types.SceneError`) are printed as one line
+and exit with status 2; anything else is a bug and shows its traceback. The commands
+live in :mod:`re0.cli.segment` (running re0 on scans) and :mod:`re0.cli.tools` (the
+rest); their run options in :mod:`re0.cli.options`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from typing import Any
+
+from re0 import __version__
+from re0.scene.types import SceneError
+
+
+def _warn_one_line(
+    message: Any, category: Any, filename: Any, lineno: Any, *a: Any, **k: Any
+) -> None:
+    print(f"re0: warning: {message}", file=sys.stderr)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from re0.cli import segment, tools
+
+    p = argparse.ArgumentParser(
+        prog="re0",
+        description="Zero-shot 3D instance segmentation of posed RGB-D scans (RE0).",
+    )
+    p.add_argument("--version", action="version", version=f"re0 {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    segment.add_parsers(sub)
+    tools.add_parsers(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    warnings.showwarning = _warn_one_line
+    try:
+        parser = build_parser()  # plug-ins (entry points) load here: their names in --help
+        args = parser.parse_args(argv)  # inside: option parsers raise SceneError too
+        return int(args.func(args))
+    except SceneError as err:
+        print(f"re0: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("re0: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""One scene, end to end: a :class:`~re0.config.RunConfig` in, an output folder and a
+:class:`~re0.outputs.Result` out.
+
+:func:`segment_scene` is the only orchestration of a run: the CLI (``re0 segment``,
+``re0 demo``), ``re0 batch``, the benchmarks and the Python API all call it, so they all
+get the same pose check, mask cache, semantics and atomic outputs.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from re0 import __version__
+from re0.config import RunConfig
+from re0.lift.registration import check_poses
+from re0.outputs import Result, Summary, instance_names, prepare_out_dir, read_result
+from re0.scene.types import Scene
+
+
+@functools.cache
+def load_embedder(spec: str, quiet: bool = False) -> Any:
+    """The embedder of ``spec``, built once per process (a batch worker reuses it across
+    scenes). Unless ``quiet``, its one-off steps (first run on a machine) are announced
+    on stderr."""
+    from re0.semantics.embedders import make_embedder
+
+    def say(message: str) -> None:
+        print(f"re0: {message}", file=sys.stderr, flush=True)
+
+    return make_embedder(spec, notify=None if quiet else say)
+
+
+def pose_check(scene: Scene, cfg: RunConfig) -> tuple[dict[str, Any] | None, dict[str, float]]:
+    """Before the 3D stages (``refine_poses`` "auto", method re0): align a few frames to
+    the cloud (:func:`re0.lift.registration.check_poses`) and switch the per-frame
+    refinement on in ``cfg`` when the poses look off. Returns the ``pose_offset`` entry of
+    the summary (None when not checked) and its seconds."""
+    reg = cfg.registration
+    if cfg.refine_poses != "auto" or cfg.method != "re0":
+        return None, {}
+    t0 = time.perf_counter()
+    found = check_poses(scene, reg)
+    seconds = {"pose_check": time.perf_counter() - t0}
+    if found is None:
+        return None, seconds
+    deg, metres, n = found
+    off = deg > reg.warn_rotation or metres > reg.warn_translation
+    if off:
+        reg.enabled = True
+        warnings.warn(
+            f"{scene.name}: the depth frames sit {deg:.2f} degrees / {metres * 100:.1f} cm "
+            f"off the point cloud (median over {n} frames aligned by ICP): refining every "
+            "frame's pose before lifting (--no-refine-poses keeps them)",
+            stacklevel=1,
+        )
+    return {"degrees": deg, "metres": metres, "frames": n, "refined": off}, seconds
+
+
+def _semantics(
+    scene: Scene, result: Any, cfg: RunConfig, embedder: Any, vocab: Any
+) -> tuple[Any, Any, dict[str, np.ndarray], dict[str, Any], dict[str, float]]:
+    """Labels, confidences, npz arrays, summary entries and seconds of the semantics
+    stage; with no embedder (``embedder="none"``) labels 0 and the 3D scores."""
+    if embedder is None:
+        return None, result.scores, {}, {}, {}
+    from re0.semantics.stage import run_semantics, semantic_arrays, semantic_summary
+
+    sem = run_semantics(scene, result, embedder, vocab, cfg.fusion, cfg.confidence, cfg.structure)
+    arrays = semantic_arrays(sem, result.scores)
+    info = semantic_summary(sem, cfg.embedder, result.point_instance, result.scores)
+    return sem.labels.labels, sem.confidence, arrays, info, sem.seconds
+
+
+def open_scan(path: Path | str, config: RunConfig | None = None, *, cloud: bool = True) -> Any:
+    """The scan at ``path`` read with the ``read`` and ``source`` settings of ``config``
+    (:func:`re0.scene.readers.open_scene`)."""
+    from re0.scene.readers import open_scene
+
+    cfg = config or RunConfig()
+    return open_scene(path, cfg.read, cfg.source, cloud=cloud)
+
+
+def segment_scene(
+    scene: Scene | Path | str,
+    out: Path | str,
+    config: RunConfig | None = None,
+    *,
+    quiet: bool = False,
+    fingerprint: str | None = None,
+) -> Result:
+    """Segment one scan into 3D instances and write its outputs atomically into ``out``.
+
+    Reads the scan (a path, in any registered layout, or a :class:`Scene` from
+    :func:`re0.open_scene`), checks its poses against the cloud (method re0), runs the
+    mask provider (through the mask cache), the 3D stages and the semantics, draws the
+    pictures and writes ``instances.npz``, the ScanNet submission, PLYs and
+    ``summary.json``.
+
+    Parameters
+    ----------
+    scene : Scene or path
+    out : path
+        Output folder (created; an earlier run's outputs there are replaced whole).
+    config : RunConfig, optional
+        Default ``RunConfig()`` (method re0, default masks, packaged embedder).
+    quiet : bool
+        No progress bars and no notes on stderr.
+    fingerprint : str, optional
+        Recorded in the summary (``re0 batch`` skips a scene whose fingerprint holds).
+
+    Returns
+    -------
+    Result
+        Equal to ``read_result(out)``.
+
+    Examples
+    --------
+    >>> import re0
+    >>> cfg = re0.RunConfig(masks="oracle", embedder="none")
+    >>> result = re0.segment_scene("../shared/data/scene0470_00", "out/s470", cfg)  # doctest: +SKIP
+    >>> result.point_instance.shape  # doctest: +SKIP
+    (237360,)
+    """
+    from re0.lift.unions import union_scores
+    from re0.masks.providers import default_masks, make_provider
+    from re0.outputs import write_segmentation
+    from re0.pictures import camera_views
+    from re0.pipeline import segment
+    from re0.semantics.labels import make_vocab
+
+    given = config or RunConfig()
+    cfg = copy.deepcopy(given)  # the pose check switches the refinement on in the copy
+    if cfg.refine_poses == "on":
+        cfg.registration.enabled = True
+    cfg.superpoints.cache = cfg.superpoints.cache and cfg.cache
+    out = prepare_out_dir(Path(out))
+    vocab = make_vocab(cfg.vocab)  # before any work: a bad file fails at once
+    t0 = time.perf_counter()
+    embedder = load_embedder(cfg.embedder, quiet)
+    load_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if not isinstance(scene, Scene):
+        scene = open_scan(scene, cfg)
+    open_s = time.perf_counter() - t0
+    spec = cfg.masks or default_masks()
+    if cfg.masks is None and not quiet:
+        print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
+    provider = make_provider(spec, scene, cfg, cache=cfg.cache)
+    pose_offset, check_s = pose_check(scene, cfg)
+    result = segment(scene, provider, cfg, progress=False if quiet else None)
+    labels, confidence, arrays, sem_info, sem_s = _semantics(scene, result, cfg, embedder, vocab)
+    seconds = {"open": open_s, **check_s, **result.seconds, **sem_s}
+    if embedder is not None:
+        seconds["embedder_load"] = load_s
+    cloud_path = getattr(scene, "cloud_path", None)
+    summary = Summary(
+        re0_version=__version__,
+        scene=scene.name,
+        scene_dir=str(scene.root),
+        format=str(getattr(scene, "format", "scannet")),
+        point_cloud=str(cloud_path) if cloud_path else "fused from depth",
+        masks=spec,
+        counts=result.counts,
+        superpoints=result.superpoints,
+        seconds=seconds,
+        config=given.to_dict(),
+        skipped_frames={str(k): v for k, v in scene.skipped.items()},
+        fingerprint=fingerprint,
+        semantics=sem_info.get("semantics"),
+        instances=sem_info.get("instances", []),
+        pose_offset=pose_offset,
+    )
+    names = np.zeros(result.n_instances) if labels is None else labels
+    views = camera_views(
+        scene,
+        result.point_instance,
+        result.frame_ids,
+        instance_names(names, summary.instances),
+        cfg.projection,
+        cfg.views,
+        result.observations,
+    )
+    write_segmentation(
+        out,
+        scene.name,
+        scene.points,
+        result.point_instance,
+        confidence,
+        labels,
+        {"frame_ids": np.asarray(result.frame_ids, dtype=np.int32), **arrays},
+        summary,
+        fused_colors=scene.colors if getattr(scene, "fused", False) else None,
+        export_instances=cfg.export_instances,
+        unions=result.unions,
+        # Ranked like the instances they join: from the submission's confidences.
+        union_scores=union_scores(
+            result.unions, confidence, cfg.unions.score_factor, result.union_weights
+        ),
+        views=views,
+    )
+    return read_result(out)
