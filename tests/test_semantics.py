@@ -396,16 +396,17 @@ def test_query_without_features_is_one_line(
 
 def test_batch_fingerprint_follows_semantics_options(room: Path, tmp_path: Path) -> None:
     from re0.batch import fingerprint
+    from re0.config import RunConfig
 
     vocab = tmp_path / "v.txt"
     vocab.write_text("chair\n")
-    base = {"embedder": "packaged", "vocab": None}
+    base = RunConfig(masks="oracle")
     fp = fingerprint(room, base)
-    assert fingerprint(room, {**base, "embedder": "none"}) != fp
-    with_vocab = fingerprint(room, {**base, "vocab": vocab})
+    assert fingerprint(room, RunConfig(masks="oracle", embedder="none")) != fp
+    with_vocab = fingerprint(room, RunConfig(masks="oracle", vocab=str(vocab)))
     assert with_vocab != fp
     vocab.write_text("table\n")  # same path, other contents
-    assert fingerprint(room, {**base, "vocab": vocab}) != with_vocab
+    assert fingerprint(room, RunConfig(masks="oracle", vocab=str(vocab))) != with_vocab
 
 
 def test_labels_known_answer() -> None:

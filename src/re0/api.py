@@ -84,4 +84,6 @@ def query(
     from re0.semantics import search
 
     seg = search.load_output(_result(result_or_out).out)
-    return search.rank_instances(seg, text, load_embedder(embedder or seg.embedder_spec), top)
+    return search.rank_instances(
+        seg, text, load_embedder(embedder or search.embedder_spec(seg)), top
+    )

@@ -105,7 +105,7 @@ def cmd_query(args: argparse.Namespace) -> int:
     from re0.semantics import search
 
     seg = search.load_output(args.out)
-    embedder = load_embedder(args.embedder or seg.embedder_spec)
+    embedder = load_embedder(args.embedder or search.embedder_spec(seg))
     hits = search.rank_instances(seg, args.text, embedder, args.top)
     extra = []
     if args.save_crops is not None:

@@ -9,13 +9,13 @@ they are exactly what the embedder saw.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from re0.outputs import Result, read_result
 from re0.scene.types import Scene, SceneError
 
 
@@ -50,40 +50,23 @@ class Hit:
     best_box: list[int]
 
 
-@dataclass
-class SegmentationOutput:
-    """What ``re0 query`` needs from an output folder."""
-
-    out: Path
-    arrays: dict[str, np.ndarray]
-    summary: dict[str, Any]
-
-    @property
-    def embedder_spec(self) -> str:
-        return str(self.summary.get("semantics", {}).get("embedder", "packaged"))
-
-
-def load_output(out: Path) -> SegmentationOutput:
-    """Read ``instances.npz`` and ``summary.json``; one-line errors naming the file."""
-    npz, summ = out / "instances.npz", out / "summary.json"
-    for f in (npz, summ):
-        if not f.is_file():
-            raise SceneError(f"{f}: not found (run re0 segment --out {out} first)")
-    try:
-        with np.load(npz) as z:
-            arrays = {k: z[k] for k in z.files}
-        summary = json.loads(summ.read_text())
-    except (OSError, ValueError) as err:
-        raise SceneError(f"{out}: unreadable outputs ({err})") from err
-    if "features" not in arrays:
+def load_output(out: Path) -> Result:
+    """:func:`re0.outputs.read_result`, which must have instance features."""
+    res = read_result(out)
+    if res.features is None:
         raise SceneError(
-            f"{npz}: no instance features (segmented with --embedder none); "
-            f"rerun re0 segment with --embedder packaged or clip:NAME"
+            f"{out / 'instances.npz'}: no instance features (segmented with --embedder "
+            "none); rerun re0 segment with --embedder packaged or clip:NAME"
         )
-    return SegmentationOutput(out, arrays, summary)
+    return res
 
 
-def rank_instances(seg: SegmentationOutput, text: str, embedder: Any, top: int = 10) -> list[Hit]:
+def embedder_spec(seg: Result) -> str:
+    """The embedder that made the features."""
+    return seg.summary.embedder or "packaged"
+
+
+def rank_instances(seg: Result, text: str, embedder: Any, top: int = 10) -> list[Hit]:
     """The ``top`` instances most similar to ``text`` (all for ``top <= 0``)."""
     from re0.semantics.labels import query
 
@@ -92,11 +75,11 @@ def rank_instances(seg: SegmentationOutput, text: str, embedder: Any, top: int =
         raise SceneError(
             f"{seg.out}: features are {feats.shape[1]}-d but {embedder.name} gives "
             f"{embedder.dim}-d vectors; query with the embedder that made them "
-            f"(--embedder {seg.embedder_spec})"
+            f"(--embedder {embedder_spec(seg)})"
         )
     k = feats.shape[0]
     points = np.bincount(seg.arrays["point_instance"].astype(np.int64), minlength=k + 1)[1:]
-    names = {int(i["id"]): str(i.get("name", "")) for i in seg.summary.get("instances", [])}
+    names = {int(i["id"]): str(i.get("name", "")) for i in seg.summary.instances}
     frames, boxes = seg.arrays["view_frames"], seg.arrays["view_boxes"]
     return [
         Hit(
@@ -112,31 +95,20 @@ def rank_instances(seg: SegmentationOutput, text: str, embedder: Any, top: int =
     ]
 
 
-def open_scene(seg: SegmentationOutput, cloud: bool = False) -> Scene:
+def open_scene(seg: Result, cloud: bool = False) -> Scene:
     """The segmented scene, read in its layout with the frame and source settings the
     segmentation used (``summary.json``'s config). ``cloud=False``: frames only, which
     is all the crops need (a mesh-free scan is not fused again)."""
-    from re0.scene.config import ReadConfig, SourceConfig
-    from re0.scene.fuse import FuseConfig
     from re0.scene.readers import open_scene as open_scan
 
-    config = seg.summary.get("config", {})
-    read = dict(config.get("read", {}))
-    # Outputs of re0 < 0.3 used every frame_step-th frame: no min_frames then.
-    read.setdefault("min_frames", 0)
-    if "size" in read:
-        read["size"] = tuple(read["size"])
-    source = dict(config.get("source", {}))
-    source["fuse"] = FuseConfig(**source.get("fuse", {}))
-    if source.get("intrinsics") is not None:
-        source["intrinsics"] = tuple(source["intrinsics"])
-    scene_dir = Path(seg.summary.get("scene_dir", ""))
+    cfg = seg.summary.run_config()
+    scene_dir = Path(seg.summary.scene_dir)
     if not scene_dir.exists():
         raise SceneError(f"{scene_dir}: scene folder of {seg.out} not found (was it moved?)")
-    return open_scan(scene_dir, ReadConfig(**read), SourceConfig(**source), cloud=cloud)
+    return open_scan(scene_dir, cfg.read, cfg.source, cloud=cloud)
 
 
-def save_crops(seg: SegmentationOutput, hits: list[Hit], folder: Path) -> list[Path]:
+def save_crops(seg: Result, hits: list[Hit], folder: Path) -> list[Path]:
     """Write each hit's crops as ``rank01_inst005_view1_scale0.png`` (view 1 = best).
 
     Returns
@@ -149,7 +121,7 @@ def save_crops(seg: SegmentationOutput, hits: list[Hit], folder: Path) -> list[P
     from re0.semantics.fusion import view_crops
 
     scene = open_scene(seg)
-    full_res = bool(seg.summary.get("semantics", {}).get("full_res_crops", True))
+    full_res = bool((seg.summary.semantics or {}).get("full_res_crops", True))
     n_lam = int(seg.arrays["view_boxes"].shape[2])
     folder.mkdir(parents=True, exist_ok=True)
     written = []
@@ -196,11 +168,11 @@ def highlight_colors(
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-def write_hits_ply(seg: SegmentationOutput, hits: list[Hit], path: Path) -> Path:
+def write_hits_ply(seg: Result, hits: list[Hit], path: Path) -> Path:
     """The scene's points with the hits highlighted (:func:`highlight_colors`)."""
     from re0.scene.ply import read_ply, write_ply
 
-    scene_name = str(seg.summary.get("scene", ""))
+    scene_name = seg.summary.scene
     # The scan's own colours: the fused cloud beside the outputs (mesh-free scans), else
     # the scan's cloud; if the scan moved, the instance PLY has the same points.
     fused = seg.out / f"{scene_name}_fused.ply"
@@ -219,11 +191,11 @@ def write_hits_ply(seg: SegmentationOutput, hits: list[Hit], path: Path) -> Path
     return path
 
 
-def hits_json(text: str, hits: list[Hit], seg: SegmentationOutput) -> dict[str, Any]:
+def hits_json(text: str, hits: list[Hit], seg: Result) -> dict[str, Any]:
     """``re0 query --json`` output."""
     return {
         "query": text,
-        "scene": seg.summary.get("scene"),
-        "embedder": seg.embedder_spec,
+        "scene": seg.summary.scene,
+        "embedder": embedder_spec(seg),
         "hits": [asdict(h) for h in hits],
     }
