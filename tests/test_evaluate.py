@@ -1,4 +1,4 @@
-"""Tests of the ScanNet instance evaluation (re0.evaluate.scannet).
+"""Tests of the ScanNet instance evaluation (re0.evaluation.scannet).
 
 Hand computations use the script's integration rule.  With the precision/recall points
 listed from the lowest score threshold up, ``p_i, r_i`` (i = 0..n-1), then the artificial
@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from re0.evaluate.classes import SCANNET200_CLASSES
-from re0.evaluate.scannet import (
+from re0.evaluation.classes import SCANNET200_CLASSES
+from re0.evaluation.scannet import (
     OVERLAPS,
     EvalConfig,
     average_precision,

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from re0.batch import find_scenes
 from re0.cli import main
-from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_predictions
+from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.scene.layouts import write_layout
 from re0.scene.ply import read_ply
 from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene

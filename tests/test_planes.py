@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from re0.evaluate.diagnostics import diagnose
+from re0.evaluation.diagnostics import diagnose
 from re0.lift.planes import PlaneConfig, detach_from_planes, fit_plane
 
 

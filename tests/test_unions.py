@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_predictions
+from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.lift.merge import FrameObservation, MergeConfig, frame_table, pair_views
 from re0.lift.unions import (
     UnionConfig,

@@ -54,7 +54,7 @@ def evaluate(
     >>> round(scores["AP50"], 3)  # doctest: +SKIP
     0.9
     """
-    from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt, read_predictions
+    from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_gt, read_predictions
 
     res = _result(result_or_out)
     gt_path = Path(gt)

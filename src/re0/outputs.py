@@ -67,7 +67,7 @@ def instance_names(labels: np.ndarray, listed: list[dict[str, Any]] | None = Non
     k = int(np.asarray(labels).shape[0])
     if isinstance(listed, list) and len(listed) == k and all(isinstance(e, dict) for e in listed):
         return [str(e.get("name") or "") for e in listed]
-    from re0.evaluate.classes import SCANNET200_CLASSES
+    from re0.evaluation.classes import SCANNET200_CLASSES
 
     names = dict(SCANNET200_CLASSES)
     return [names.get(int(v), "") if v > 0 else "" for v in np.asarray(labels).tolist()]

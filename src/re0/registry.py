@@ -16,6 +16,7 @@ into it without an import cycle.
 from __future__ import annotations
 
 import difflib
+import hashlib
 import importlib.metadata
 import inspect
 import warnings
@@ -160,8 +161,14 @@ class FunctionProvider:
 
 
 def _function_key(name: str, fn: Callable[..., Any], arg: str | None) -> str:
+    """The mask-cache key of a registered function: its name, where it is defined and a
+    hash of its source, so an edited function does not read its old masks back."""
     where = f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', '?')}"
-    return f"{name}:{arg}@{where}"
+    try:
+        source = inspect.getsource(fn)
+    except (OSError, TypeError):
+        source = ""
+    return f"{name}:{arg}@{where}#{hashlib.sha256(source.encode()).hexdigest()[:12]}"
 
 
 def _as_provider(name: str, made: Any, key: str) -> Any:

@@ -75,7 +75,7 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_batch(args: argparse.Namespace) -> int:
     from re0.batch import BatchConfig, find_scenes, format_status, run_batch
     from re0.cli.tools import eval_config, write_json
-    from re0.evaluate.scannet import format_table
+    from re0.evaluation.scannet import format_table
     from re0.masks.providers import default_masks
     from re0.outputs import prepare_out_dir
 
@@ -107,7 +107,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 def evaluate_batch(ok: list[Any], gt_root: Path, config: Any) -> dict[str, Any]:
     """Pooled and per-scene evaluation of the finished scenes of a batch."""
-    from re0.evaluate.scannet import evaluate_arrays, read_gt, read_predictions
+    from re0.evaluation.scannet import evaluate_arrays, read_gt, read_predictions
 
     scenes = {}
     for r in ok:
@@ -120,7 +120,7 @@ def evaluate_batch(ok: list[Any], gt_root: Path, config: Any) -> dict[str, Any]:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from re0.evaluate.scannet import EvalConfig, evaluate_dirs
+    from re0.evaluation.scannet import EvalConfig, evaluate_dirs
     from re0.masks.providers import default_masks
     from re0.run import segment_scene
     from re0.scene.synth import SynthConfig, write_scene

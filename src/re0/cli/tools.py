@@ -66,14 +66,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def eval_config(args: argparse.Namespace) -> Any:
-    from re0.evaluate.scannet import EvalConfig
+    from re0.evaluation.scannet import EvalConfig
 
     mode = args.label_mode or ("agnostic" if args.agnostic else "pred")
     return EvalConfig(label_mode=mode, include_wall_floor=args.include_wall_floor)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from re0.evaluate.scannet import evaluate_dirs, format_table
+    from re0.evaluation.scannet import evaluate_dirs, format_table
 
     result = evaluate_dirs(args.pred, args.gt, eval_config(args))
     print(format_table(result))

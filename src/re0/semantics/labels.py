@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from re0.evaluate.classes import SCANNET200_CLASSES
+from re0.evaluation.classes import SCANNET200_CLASSES
 from re0.scene.types import SceneError
 from re0.semantics.embedders import Embedder, l2_normalise
 
@@ -57,7 +57,7 @@ class Vocabulary:
 
 
 def scannet200_vocab() -> Vocabulary:
-    """The 200 ScanNet200 classes with their ids (embedded in :mod:`re0.evaluate.classes`)."""
+    """The 200 ScanNet200 classes with their ids (embedded in :mod:`re0.evaluation.classes`)."""
     ids = np.array([i for i, _ in SCANNET200_CLASSES], dtype=np.int64)
     return Vocabulary(ids=ids, names=tuple(n for _, n in SCANNET200_CLASSES))
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from re0.evaluate.scannet import EvalConfig, evaluated_classes
+from re0.evaluation.scannet import EvalConfig, evaluated_classes
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """ScanNet200 class table (label id, name), embedded so the package works when installed.
 
 Generated once from ``shared/data/scannet200_classes.tsv`` (200 rows, columns ``id<TAB>name``).
-``re0.evaluate.scannet.load_class_table`` prefers that file when it can find it and falls back
+``re0.evaluation.scannet.load_class_table`` prefers that file when it can find it and falls back
 to this constant otherwise; a test checks that the two agree.
 """
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from re0.evaluate.classes import SCANNET200_CLASSES, WALL_FLOOR_IDS
+from re0.evaluation.classes import SCANNET200_CLASSES, WALL_FLOOR_IDS
 from re0.scene.types import SceneError
 
 #: IoU thresholds, built exactly as the script does (``0.6000000000000001`` etc.), since a
@@ -76,7 +76,7 @@ class EvalConfig:
     class_file: str | None = None
     """Class table ``id<TAB>name`` with a header row; ``None``: look for
     ``shared/data/scannet200_classes.tsv`` above the cwd and the package, else use the
-    embedded copy in :mod:`re0.evaluate.classes`."""
+    embedded copy in :mod:`re0.evaluation.classes`."""
 
     include_missing_scenes: bool = False
     """:func:`evaluate_dirs` only: also evaluate GT scenes that have no prediction file, as
@@ -134,7 +134,7 @@ def load_class_table(path: str | os.PathLike[str] | None = None) -> list[tuple[i
     path
         A tsv ``id<TAB>name`` with one header row.  ``None``: the first
         ``shared/data/scannet200_classes.tsv`` found walking up from the cwd or from this
-        package, else the embedded :data:`re0.evaluate.classes.SCANNET200_CLASSES`.
+        package, else the embedded :data:`re0.evaluation.classes.SCANNET200_CLASSES`.
 
     Returns
     -------
