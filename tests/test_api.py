@@ -208,3 +208,14 @@ def test_plugins_from_outside_the_package(room: Path, cli_out: Path, tmp_path: P
     by_api = re0.read_result(tmp_path / "script_out")
     assert int(printed) == by_api.n_instances == by_cli.n_instances
     assert np.array_equal(by_api.point_instance, by_cli.point_instance)
+
+
+def test_readme_python_example_runs_as_written() -> None:
+    """README's Python example, run from the repository root as a reader would."""
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text()
+    block = text.split("<!-- python-example -->", 1)[1].split("<!-- /python-example -->", 1)[0]
+    code = block.split("```python", 1)[1].split("```", 1)[0]
+    assert len(code.strip().splitlines()) <= 15
+    printed = _run(["-c", code], root / "nothing-here", root)
+    assert "instances over" in printed and "AP50" in printed
