@@ -144,3 +144,19 @@ def stable_order(ids: np.ndarray) -> np.ndarray:
     if ids.size and ids.dtype.kind in "iu" and int(ids.min()) >= 0 and int(ids.max()) < 1 << 16:
         return np.argsort(ids.astype(np.uint16), kind="stable")
     return np.argsort(ids, kind="stable")
+
+
+def l2_normalise(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Rows scaled to unit length; all-zero rows stay zero (no NaN).
+
+    Parameters
+    ----------
+    x : (..., D) array
+
+    Returns
+    -------
+    (..., D) float32
+    """
+    x = np.asarray(x, dtype=np.float32)
+    n = np.linalg.norm(x, axis=axis, keepdims=True)
+    return np.divide(x, n, out=np.zeros_like(x), where=n > 0)

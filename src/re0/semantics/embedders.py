@@ -33,6 +33,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from PIL import Image
 
+from re0.arrays import l2_normalise
 from re0.cachefiles import load_npy, save_npy
 from re0.registry import EMBEDDERS as EMBEDDER_SPECS
 from re0.registry import EmbedderSpec, split_spec
@@ -98,22 +99,6 @@ class Embedder(Protocol):
     def embed_texts(self, texts: Sequence[str]) -> np.ndarray:
         """Texts -> (m, D) float32, unit rows."""
         ...
-
-
-def l2_normalise(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Rows scaled to unit length; all-zero rows stay zero (no NaN).
-
-    Parameters
-    ----------
-    x : (..., D) array
-
-    Returns
-    -------
-    (..., D) float32
-    """
-    x = np.asarray(x, dtype=np.float32)
-    n = np.linalg.norm(x, axis=axis, keepdims=True)
-    return np.divide(x, n, out=np.zeros_like(x), where=n > 0)
 
 
 def preprocess(

@@ -38,9 +38,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from re0.arrays import l2_normalise
 from re0.lift.merge import FrameObservation, frame_table
 from re0.scene.types import Frame, Intrinsics, Scene, SceneError
-from re0.semantics.embedders import Embedder, l2_normalise
+from re0.semantics.embedders import Embedder
 
 if TYPE_CHECKING:
     from re0.pipeline import SegmentResult

@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from re0.arrays import l2_normalise
 from re0.evaluation.classes import SCANNET200_CLASSES
 from re0.scene.types import SceneError
-from re0.semantics.embedders import Embedder, l2_normalise
+from re0.semantics.embedders import Embedder
 
 
 @dataclass(frozen=True)

@@ -159,7 +159,7 @@ def hidden_states(m: MiniLM, ids: np.ndarray, mask: np.ndarray, types: np.ndarra
 def sentence_embeddings(m: MiniLM, sentences: list[str], batch_size: int = 64) -> np.ndarray:
     """Unit sentence vectors ``(n, d)`` float32: mean of the token states over the
     attention mask, L2-normalised (sentence-transformers' Pooling + Normalize)."""
-    from re0.semantics.embedders import l2_normalise
+    from re0.arrays import l2_normalise
 
     d = m.weights["embeddings.word_embeddings.weight"].shape[1]
     out = np.zeros((len(sentences), d), np.float32)

@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from re0.semantics.embedders import Embedder, l2_normalise
+from re0.arrays import l2_normalise
+from re0.semantics.embedders import Embedder
 from re0.semantics.fusion import Fusion, FusionConfig, fuse_features
 from re0.semantics.labels import Labels, Vocabulary, label_instances, vocab_embeddings
 from re0.semantics.structure import KINDS, StructureConfig, scene_up, structure_kinds
