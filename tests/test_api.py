@@ -18,6 +18,7 @@ import re0
 from re0.cli import main
 from re0.evaluation.scannet import EvalConfig, evaluate_dirs
 from re0.scene.synth import SynthConfig, write_scene
+from re0.scene.types import SceneError
 
 BASE = ["--masks", "oracle", "--embedder", "none", "--quiet", "--views", "0"]
 
@@ -219,3 +220,23 @@ def test_readme_python_example_runs_as_written() -> None:
     assert len(code.strip().splitlines()) <= 15
     printed = _run(["-c", code], root / "nothing-here", root)
     assert "instances over" in printed and "AP50" in printed
+
+
+def test_read_result_of_older_versions(cli_out: Path, tmp_path: Path) -> None:
+    old = tmp_path / "old"
+    shutil.copytree(cli_out, old)
+    summary = json.loads((old / "summary.json").read_text())
+    del summary["schema"]
+    summary["re0_version"] = "0.13.1"
+    summary["config"]["sam"]["consensus_votes"] = 0  # a setting 0.14 removed
+    (old / "summary.json").write_text(json.dumps(summary))
+    res = re0.read_result(old)
+    assert np.array_equal(res.point_instance, re0.read_result(cli_out).point_instance)
+    assert res.summary.run_config().masks == "oracle"
+    for version, schema, says in (("0.12.0", None, "re0 0.12.0"), ("9.0.0", 7, "schema 7")):
+        summary["re0_version"] = version
+        if schema is not None:
+            summary["schema"] = schema
+        (old / "summary.json").write_text(json.dumps(summary))
+        with pytest.raises(SceneError, match=says):
+            re0.read_result(old)
