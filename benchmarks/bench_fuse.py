@@ -58,6 +58,8 @@ def bench(n: int = 1000) -> dict[str, float]:
     """Fuse ``n`` synthetic 640 x 480 frames; peak RSS (MiB) and seconds."""
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
+    # The depth fusion alone, no segmentation: its peak memory on 1000 synthetic frames
+    # (a whole mesh-free run is bench_memory's, through re0 segment).
     points, _ = fuse_point_cloud(_room_frames(n))
     secs = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

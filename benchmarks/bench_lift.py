@@ -24,8 +24,13 @@ two medians taken at different moments carries, and a pair taken together does n
 ``all 3D`` adds the filter stage (small-instance filter, re0's fill of unlabelled points,
 scores), and ``all / paper`` is its ratio to the paper pipeline's. The stage times of
 work on the second thread (mask hygiene, ``--refine-poses``) are its own time, so they
-may add up to more than the wall time; ``total s`` is the wall time of the whole
-``segment`` call (frame decoding included, masks from the cache).
+may add up to more than the wall time. Each run is a whole ``re0 segment`` run
+(:func:`re0.run.segment_scene` with ``embedder="none"``, outputs into a temporary
+folder): the stage seconds are its ``summary.json``'s (keys ``re0.pipeline.LIFT_STAGES``),
+``total s`` is its wall time (reading the scan, the pose check of method re0, frame
+decoding, masks from the cache, the 3D stages, pictures and outputs written: with
+hundreds of classical-mask instances, one ``pred_mask`` file of every point each, the
+writing takes longer than the 3D stages), and the peak memory includes all of it.
 """
 
 from __future__ import annotations
@@ -47,7 +52,8 @@ WORK = Path(tempfile.gettempdir()) / "re0_bench"
 
 
 def make_masks(scene_dir: Path, out: Path, frame_step: int) -> None:
-    """Classical masks for every frame, written once as precomputed PNGs."""
+    """Classical masks for every frame, written once as precomputed PNGs (the provider
+    alone, on purpose: the timed runs then read masks and do not make them)."""
     from re0.masks.providers import ClassicalProvider, write_label_png
     from re0.scene.config import ReadConfig, SourceConfig
     from re0.scene.readers import open_scene
@@ -65,37 +71,37 @@ def make_masks(scene_dir: Path, out: Path, frame_step: int) -> None:
 def run_one(
     scene_dir: Path, masks: str, frame_step: int, method: str = "re0", cold: bool = False
 ) -> dict[str, float]:
-    """Segment one scene in this process; return timings and peak memory."""
-    from re0.masks.providers import make_provider
-    from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
-    from re0.scene.config import ReadConfig, SourceConfig
-    from re0.scene.readers import open_scene
+    """Segment one scene in this process as ``re0 segment`` does
+    (:func:`re0.run.segment_scene`, no embedder, outputs into a temporary folder); return
+    the timings of its ``summary.json`` and the peak memory."""
+    from re0.config import RunConfig
+    from re0.pipeline import LIFT_STAGES
+    from re0.run import segment_scene
 
     base, _, extra = method.partition("+")
-    cfg = SegmentConfig(method=base)
-    cfg.read = ReadConfig(frame_step=frame_step, min_frames=0)
-    cfg.apply_method()
-    # "re0+poses": with the per-frame pose refinement (--refine-poses).
-    cfg.registration.enabled = extra == "poses"
-    cfg.superpoints.cache = not cold
-    sc = open_scene(scene_dir, cfg.read, SourceConfig())
-    if masks == "sam":
-        from re0.masks.cache import CachedProvider
-        from re0.masks.sam import make_sam_provider
-
-        provider = CachedProvider(make_sam_provider())
-        segment(sc, provider, cfg, progress=False)  # masks into the cache, untimed
-    else:
-        provider = make_provider(masks, sc)
-    t0 = time.perf_counter()
-    res = segment(sc, provider, cfg, progress=False)
-    total = time.perf_counter() - t0
-    s = res.seconds
+    cfg = RunConfig.preset(base, masks=masks, embedder="none").with_values(
+        {
+            "read.frame_step": frame_step,
+            "read.min_frames": 0,
+            # "re0+poses": with the per-frame pose refinement always on (--refine-poses);
+            # re0 otherwise runs the pose check first, as re0 segment does.
+            "refine_poses": "on" if extra == "poses" else "auto",
+            "superpoints.cache": not cold,
+        }
+    )
+    with tempfile.TemporaryDirectory(prefix="re0-bench-lift-") as out:
+        if masks == "sam":  # masks into the cache, untimed
+            segment_scene(scene_dir, out, cfg, quiet=True)
+        t0 = time.perf_counter()
+        res = segment_scene(scene_dir, out, cfg, quiet=True)
+        total = time.perf_counter() - t0
+    s = res.summary.seconds
+    counts = res.summary.counts
     all_3d = sum(s.get(k, 0.0) for k in LIFT_STAGES)
     lift = all_3d - s.get("filter", 0.0)  # as in the earlier figures
     return {
-        "frames": len(sc.frame_ids),
-        "points": sc.n_points,
+        "frames": counts["frames"],
+        "points": counts["points"],
         "read": s["read"],
         "masks": s["masks"],
         "project": s["project"],
@@ -105,7 +111,7 @@ def run_one(
         "lift": lift,
         "all_3d": all_3d,
         "ratio": lift / max(s["read"], 1e-9),
-        "pf_per_s": sc.n_points * len(sc.frame_ids) / max(lift, 1e-9),
+        "pf_per_s": counts["points"] * counts["frames"] / max(lift, 1e-9),
         "total": total,
         "instances": res.n_instances,
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

@@ -73,6 +73,9 @@ def main() -> int:
             print(f"{name}: no gt_masks, skipped")
             continue
         sc = open_scene(d, ReadConfig(frame_step=args.frame_step, min_frames=0), SourceConfig())
+        # The mask provider and the hygiene split alone, no segmentation: this scores the
+        # 2D masks against gt_masks frame by frame, which a run (re0.run.segment_scene)
+        # does not expose; the provider is built as a run builds it (mask cache included).
         oracle = OracleProvider(sc)
         prov = mask_provider(args.masks, sc, sam_fields)
         ious, split_ious, n_masks = [], [], []

@@ -90,25 +90,27 @@ def instances_in_frames(
     scene: Path, step: int, size: tuple[int, int], cfg: SamConfig
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """``re0 segment``'s instances (CLI defaults: on scene0378_00 its 64 views, masks
-    from the cache) seen from every ``step``-th frame: (colour, instance image) pairs in
-    the pipeline's processing camera (re0.pictures)."""
-    from re0.masks.cache import CachedProvider
+    ``sam`` with ``cfg`` from the cache; no embedder, which leaves the instances as they
+    are) seen from every ``step``-th frame: (colour, instance image) pairs in the
+    pipeline's processing camera (re0.pictures)."""
+    import tempfile
+
+    from re0.config import RunConfig
     from re0.pictures import frame_instances
-    from re0.pipeline import SegmentConfig, segment
+    from re0.run import open_scan, segment_scene
     from re0.scene.config import ReadConfig, SourceConfig
     from re0.scene.readers import open_scene
 
-    seg = SegmentConfig()
-    seg.read = ReadConfig(size=size)
-    seg.apply_method()
-    sc = open_scene(scene, seg.read, SourceConfig())
-    res = segment(sc, CachedProvider(SamProvider(cfg)), seg, progress=False)
+    run = RunConfig(masks="sam", embedder="none", sam=cfg).with_values({"read.size": list(size)})
+    sc = open_scan(scene, run)
+    with tempfile.TemporaryDirectory(prefix="re0-bench-masks-") as folder:
+        res = segment_scene(sc, folder, run, quiet=True)
     print(f"3D: {res.n_instances} instances from {len(sc.frame_ids)} views")
     views = open_scene(scene, ReadConfig(frame_step=step, min_frames=0, size=size), SourceConfig())
     out = []
     for i in views.frame_ids:
         f = views.load_frame(i)
-        out.append((f.color, frame_instances(sc.points, res.point_instance, f, seg.projection)))
+        out.append((f.color, frame_instances(sc.points, res.point_instance, f, run.projection)))
     return out
 
 
@@ -153,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.limit:
         frames = frames[: args.limit]
     cfg = dataclasses.replace(SamConfig(), **parse_set(args.set))  # type: ignore[arg-type]
+    # The provider itself, not a run: this benchmark times the masks alone (no cache, no
+    # 3D stages); --with-3d segments through re0.run.segment_scene.
     prov = SamProvider(cfg)
     k = prov.frames_per_encoder
     prov.predict_batch(frames[:k])  # warm-up: ORT allocates buffers on the first run

@@ -9,7 +9,10 @@ Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once un
 system temp folder), ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
 views and approximate ground truth), and either as a mesh-free scan (``fused-synthS``,
 ``fused-scene0470_00``: noisy poses and depth, the cloud fused from the frames, ground
-truth by nearest point; :func:`fused_scene`). Every scene runs each variant on the same masks:
+truth by nearest point; :func:`fused_scene`). Every row is one ``re0 segment`` run
+(:func:`re0.run.segment_scene` with the variant's :class:`re0.config.RunConfig`, no
+embedder, into a temporary folder), scored on its submission (instances and unions).
+Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-graph`` (a mesh's superpoints from the point graph instead
 of ScanNet's mesh segmentation), ``re0-nofused`` (no TSDF superpoints on a cloud too
@@ -19,16 +22,22 @@ planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-parts``
 (with the part penalty on the instance scores, off by default), ``re0-novis`` (no
 visibility weight), ``re0-noneighbours`` (no neighbour penalty), ``re0-oldscores``
 (neither, 0.7.0's scores), ``re0-nomerge``, ``re0-poses`` (with the per-frame pose
-refinement, ``--refine-poses``, off by default); ``--set stage.field=value`` overrides a
-config field in every re0 variant (for sweeps; ``sam.field`` sets a ``SamConfig``
-field of the ``sam`` masks for every variant); ``sam`` masks come from the on-disk mask
-cache after the first run, so a rerun costs seconds.
+refinement always on, ``--refine-poses``; by default the re0 variants run the pose check,
+which switches it on only when the poses sit off the cloud, as ``re0 segment`` does;
+such rows end in ``poses refined``); ``--set key.path=value`` (a
+:class:`~re0.config.RunConfig` key, JSON value; ``re0 config`` lists them) overrides a
+config field in every re0 variant (for sweeps; ``--set 'refine_poses="off"'`` skips the
+pose check; ``sam.field`` sets a ``SamConfig`` field of the ``sam`` masks for every
+variant); ``sam`` masks come from the on-disk mask cache after the first run, so a rerun
+costs seconds.
 
 Columns: ``inst`` predicted instances (``+uni`` union proposals beside them); ``objs``
 evaluated GT objects (walls and floor out); ``medIoU`` the median over objects of the
 best IoU with any instance; ``split`` objects that two or more instances each hold
 >= 20 % of (under-merged); ``merged`` objects sharing an instance that holds >= 20 % of
-another object too (over-merged); ``unasg`` share of the objects' points no instance holds.
+another object too (over-merged); ``unasg`` share of the objects' points no instance holds;
+``3D s`` the 3D stages' seconds (``summary.seconds``, keys ``re0.pipeline.LIFT_STAGES``);
+``total s`` the wall time of the whole run (pose check, masks, outputs written).
 
 ``--pose-noise DEGREES,METRES[,DRAW]`` multiplies every frame's camera-to-world pose by a
 random rigid motion (rotation about a random axis by an angle of standard deviation
@@ -94,7 +103,7 @@ def fused_scene(base: str) -> Path | None:
     from PIL import Image
     from scipy.spatial import cKDTree
 
-    from re0.evaluate.scannet import read_gt
+    from re0.evaluation.scannet import read_gt
     from re0.lift.registration import random_motion
     from re0.scene.config import ReadConfig, SourceConfig
     from re0.scene.files import find_point_cloud
@@ -146,26 +155,25 @@ def parse_sets(items: list[str]) -> dict[str, object]:
 
 
 def mask_provider(masks: str, sc: Any, sam_fields: dict[str, object]) -> Any:
-    """The provider of ``masks`` for a scene; ``sam`` with ``SamConfig`` overrides, through
-    the on-disk mask cache (the others are cheap)."""
-    from re0.masks.cache import CachedProvider
+    """The provider of ``masks`` for a scene, as a run builds it (``sam`` with
+    ``SamConfig`` overrides, through the on-disk mask cache). For benchmarks that time or
+    score the 2D masks alone (bench_mask_recall); a segmentation goes through
+    :func:`re0.run.segment_scene`, which builds its own."""
+    from re0.config import RunConfig
     from re0.masks.providers import make_provider
 
-    if masks == "sam":
-        from re0.masks.sam import make_sam_provider
-
-        return CachedProvider(make_sam_provider(**sam_fields))
-    return make_provider(masks, sc)
+    cfg = RunConfig().with_values({f"sam.{k}": v for k, v in sam_fields.items()})
+    return make_provider(masks, sc, cfg)
 
 
-VARIANTS = {
+VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
     "paper": ("paper", {}),
     "re0": ("re0", {}),
     "re0-nosp": ("re0", {"superpoints.enabled": False}),
     "re0-graph": ("re0", {"superpoints.mesh_segments": False}),
     "re0-nofused": ("re0", {"superpoints.fused_segments": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
-    "re0-poses": ("re0", {"registration.enabled": True}),
+    "re0-poses": ("re0", {"refine_poses": "on"}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nocorners": ("re0", {"hygiene.split_corners": False}),
     "re0-nosize": ("re0", {"filter.size_scale": 0.0}),
@@ -179,6 +187,33 @@ VARIANTS = {
         {"filter.visibility_weight": False, "unions.neighbour_penalty": 0.0},
     ),
 }
+"""Variant name -> (preset, dotted config keys set on top of it)."""
+
+
+def variant_config(
+    masks: str,
+    variant: str,
+    frame_step: int,
+    overrides: dict[str, object],
+    key_motion: tuple[float, float] | None = None,
+    min_frames: int = 0,
+) -> Any:
+    """The :class:`re0.config.RunConfig` of one row: the variant's preset with its
+    ``masks``, no embedder (the AP here is class-agnostic), the frame settings, then
+    ``--set`` (``sam.*`` for every variant, the rest for the re0 variants only) and the
+    variant's own keys."""
+    from re0.config import RunConfig
+
+    method, fields = VARIANTS[variant]
+    cfg = RunConfig.preset(method, masks=masks, embedder="none")
+    values: dict[str, object] = {"read.frame_step": frame_step, "read.key_motion": key_motion}
+    if method == "re0":  # the paper's text reads exactly every frame-step-th frame
+        values["read.min_frames"] = min_frames
+    values.update({k: v for k, v in overrides.items() if k.startswith("sam.")})
+    if method == "re0":
+        values.update({k: v for k, v in overrides.items() if not k.startswith("sam.")})
+    values.update(fields)
+    return cfg.with_values(values)
 
 
 def run(
@@ -190,38 +225,35 @@ def run(
     key_motion: tuple[float, float] | None = None,
     min_frames: int = 0,
     pose_noise: tuple[float, float, int] | None = None,
-) -> dict[str, float]:
-    from re0.evaluate.diagnostics import diagnose
-    from re0.evaluate.scannet import EvalConfig, evaluate_arrays, read_gt
+) -> dict[str, Any]:
+    """Segment ``scene`` as ``re0 segment`` does (:func:`re0.run.segment_scene`: the pose
+    check, the mask cache, the 3D stages, the submission), into a temporary folder, and
+    score the submission's instances and unions against the ground truth."""
+    from re0.evaluation.diagnostics import diagnose
+    from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.lift.unions import union_masks
-    from re0.pipeline import LIFT_STAGES, SegmentConfig, segment
-    from re0.scene.config import ReadConfig, SourceConfig
-    from re0.scene.readers import open_scene
+    from re0.pipeline import LIFT_STAGES
+    from re0.run import open_scan, segment_scene
 
-    method, fields = VARIANTS[variant]
-    cfg = SegmentConfig(method=method)
-    cfg.read = ReadConfig(frame_step=frame_step, min_frames=min_frames, key_motion=key_motion)
-    cfg.apply_method()
-    sam_fields = {k[4:]: v for k, v in overrides.items() if k.startswith("sam.")}
-    stage_fields = {k: v for k, v in overrides.items() if not k.startswith("sam.")}
-    for key, value in {**(stage_fields if method == "re0" else {}), **fields}.items():
-        stage, name = key.split(".")
-        setattr(getattr(cfg, stage), name, value)
-    sc = open_scene(scene, cfg.read, SourceConfig())
+    cfg = variant_config(masks, variant, frame_step, overrides, key_motion, min_frames)
+    sc = open_scan(scene, cfg)
     if pose_noise is not None:
         from re0.lift.registration import perturb_poses
 
         sc = perturb_poses(sc, *pose_noise)
-    prov = mask_provider(masks, sc, sam_fields)
-    t0 = time.perf_counter()
-    res = segment(sc, prov, cfg, progress=False)
-    secs = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="re0-bench-quality-") as out:
+        t0 = time.perf_counter()
+        res = segment_scene(sc, out, cfg, quiet=True)
+        secs = time.perf_counter() - t0
+    pi, scores = res.point_instance, res.scores
+    pairs, pair_scores = res.arrays["unions"], res.arrays["union_scores"]
     gt = read_gt(scene / "gt" / f"{sc.name}.txt")
-    preds = [(res.point_instance == k + 1, 0, float(res.scores[k])) for k in range(res.n_instances)]
-    unions = union_masks(res.point_instance, res.unions)
-    preds += [(u, 0, float(s)) for u, s in zip(unions, res.union_scores, strict=True)]
+    preds = [(pi == k + 1, 0, float(scores[k])) for k in range(res.n_instances)]
+    unions = union_masks(pi, pairs)
+    preds += [(u, 0, float(s)) for u, s in zip(unions, pair_scores, strict=True)]
     ev = evaluate_arrays({sc.name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
-    diag = diagnose(gt, res.point_instance)
+    diag = diagnose(gt, pi)
+    seconds = res.summary.seconds
     return {
         "objects": int(diag.gt_ids.size),
         "median_iou": diag.median_best_iou,
@@ -232,9 +264,10 @@ def run(
         "AP50": ev["AP50"],
         "AP25": ev["AP25"],
         "instances": res.n_instances,
-        "unions": int(res.unions.shape[0]),
-        "seconds_3d": sum(res.seconds.get(k, 0.0) for k in LIFT_STAGES),
+        "unions": int(pairs.shape[0]),
+        "seconds_3d": sum(seconds.get(k, 0.0) for k in LIFT_STAGES),
         "seconds": secs,
+        "pose_offset": res.summary.pose_offset,
     }
 
 
@@ -264,7 +297,7 @@ def main() -> int:
         help="perturb every frame's pose by a random rigid motion of these standard "
         "deviations (DRAW picks the random draw, default 0)",
     )
-    ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE")
     args = ap.parse_args()
     # The reader says once per scene when --min-frames shrinks the step; the header says it.
     warnings.filterwarnings("ignore", message=".*frames: frame step")
@@ -306,11 +339,18 @@ def main() -> int:
                     args.min_frames,
                     pose_noise,
                 )
+                off = r["pose_offset"] or {}
+                note = (
+                    f"  poses refined ({off['degrees']:.2f} deg / {off['metres'] * 100:.1f} cm)"
+                    if off.get("refined")
+                    else ""
+                )
                 print(
                     f"{name:<14}{masks:<14}{variant:<12}{r['AP']:>7.3f}{r['AP50']:>7.3f}"
                     f"{r['AP25']:>7.3f}{r['instances']:>6d}{r['unions']:>5d}{r['objects']:>5d}"
                     f"{r['median_iou']:>7.2f}{r['split']:>6d}{r['merged']:>7d}"
-                    f"{r['obj_unassigned']:>6.2f}{r['seconds_3d']:>6.2f}{r['seconds']:>8.1f}",
+                    f"{r['obj_unassigned']:>6.2f}{r['seconds_3d']:>6.2f}{r['seconds']:>8.1f}"
+                    f"{note}",
                     flush=True,
                 )
     return 0

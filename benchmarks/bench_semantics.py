@@ -45,7 +45,7 @@ def gt_majority(gt: np.ndarray, point_instance: np.ndarray, k: int) -> np.ndarra
 
 
 def accuracy(out: Path, gt_file: Path) -> dict[str, float]:
-    from re0.evaluate.scannet import read_gt
+    from re0.evaluation.scannet import read_gt
 
     z = np.load(out / "instances.npz")
     k = int(z["labels"].shape[0])
@@ -69,8 +69,8 @@ def accuracy(out: Path, gt_file: Path) -> dict[str, float]:
 def retrieval(out: Path, gt_file: Path, embedder: object) -> tuple[int, int]:
     """For each ground-truth class present, query its name: is the top hit's majority
     ground-truth class that class? Returns (right, classes)."""
-    from re0.evaluate.classes import SCANNET200_CLASSES
-    from re0.evaluate.scannet import read_gt
+    from re0.evaluation.classes import SCANNET200_CLASSES
+    from re0.evaluation.scannet import read_gt
     from re0.semantics import search
 
     names = dict(SCANNET200_CLASSES)
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from re0.cli import main as re0
-    from re0.evaluate.scannet import EvalConfig, evaluate_dirs
+    from re0.evaluation.scannet import EvalConfig, evaluate_dirs
     from re0.scene.synth import SynthConfig, write_scene
 
     scenes = list(args.scenes)
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             for m in ("pred", "gt", "agnostic")
         }
         acc = accuracy(out, gt_dir / f"{scene.name}.txt")
-        from re0.cli import load_embedder
+        from re0.run import load_embedder
 
         right, n_cls = retrieval(out, gt_dir / f"{scene.name}.txt", load_embedder(args.embedder))
         acc["query_right"], acc["query_classes"] = float(right), float(n_cls)
