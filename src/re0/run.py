@@ -130,6 +130,7 @@ def segment_scene(
     (237360,)
     """
     from re0.lift.unions import union_scores
+    from re0.masks.cache import CachedProvider
     from re0.masks.providers import default_masks, make_provider
     from re0.outputs import write_segmentation
     from re0.pictures import camera_views
@@ -156,6 +157,8 @@ def segment_scene(
     provider = make_provider(spec, scene, cfg, cache=cfg.cache)
     pose_offset, check_s = pose_check(scene, cfg)
     result = segment(scene, provider, cfg, progress=False if quiet else None)
+    if isinstance(provider, CachedProvider):
+        result.counts["masks_from_cache"] = provider.hits
     labels, confidence, arrays, sem_info, sem_s = _semantics(scene, result, cfg, embedder, vocab)
     seconds = {"open": open_s, **check_s, **result.seconds, **sem_s}
     if embedder is not None:
