@@ -321,6 +321,11 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("2D masks")
     add_masks_option(g, None)
     g.add_argument("--noise-seed", type=int, default=None, help="seed of oracle-noisy (default: 0)")
+    add_cache_option(g)
+
+
+def add_cache_option(g: Any) -> None:
+    """``--no-cache`` and ``--quiet``."""
     g.add_argument(
         "--no-cache",
         dest="cache",
@@ -329,7 +334,7 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="recompute masks and superpoints even when the caches have them",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    g.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def add_masks_option(g: Any, default: str | None) -> None:

@@ -12,12 +12,13 @@ from typing import Any
 
 from re0.cli.options import (
     SCAN_HELP,
+    add_cache_option,
+    add_config_options,
     add_frame_options,
     add_masks_option,
     add_segment_options,
     run_config,
 )
-from re0.config import parse_assignment
 from re0.scene.types import SceneError
 
 
@@ -267,34 +268,10 @@ def add_parsers(sub: Any) -> None:
     s.add_argument("scene", type=Path, help=SCAN_HELP)
     s.add_argument("--out", type=Path, required=True, help="folder for N.png label images")
     add_masks_option(s, "sam")
-    g = s.add_argument_group("frames and config")
-    add_frame_options(g)
-    s.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="settings (e.g. sam.*) from a JSON or YAML file",
-    )
-    s.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY.PATH=VALUE",
-        dest="assignments",
-        type=parse_assignment,
-        help="set any config field",
-    )
-    s.add_argument(
-        "--no-cache",
-        dest="cache",
-        action="store_const",
-        const=False,
-        default=None,
-        help="recompute even if cached",
-    )
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.set_defaults(func=cmd_masks, method=None)
+    add_config_options(s)
+    add_frame_options(s.add_argument_group("frames"))
+    add_cache_option(s)
+    s.set_defaults(func=cmd_masks)
 
     s = sub.add_parser(
         "demo",
