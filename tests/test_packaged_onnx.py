@@ -233,3 +233,29 @@ print(json.dumps(sorted(m for m in ("torch", "transformers", "onnx") if m in sys
     sim = np.load(tmp_path / "img.npy")[[0, 1, 2]] @ np.load(tmp_path / "txt.npy")[[0, 1, 3]].T
     assert (sim.argmax(axis=1) == [0, 1, 2]).all(), sim
     shutil.rmtree(tmp_path / "cache")
+
+
+def test_minilm_folder_and_a_missing_package(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The MiniLM folder comes from the first package of MINILM_PACKAGES installed; where
+    another is installed too, it holds the same weights byte for byte (so the vectors and
+    the text cache do not depend on which). Without any, building is one line."""
+    import importlib.util
+
+    import re0.semantics.minilm as minilm
+    from re0.scene.types import SceneError
+
+    found = minilm.packaged_minilm_dir()
+    assert found is not None and (found / "tokenizer.json").is_file()
+    folders = []
+    for package, sub in minilm.MINILM_PACKAGES:
+        spec = importlib.util.find_spec(package)
+        if spec is not None and spec.submodule_search_locations:
+            folders.append(Path(list(spec.submodule_search_locations)[0]) / sub)
+    assert folders and folders[0] == found
+    digests = {file_digest(f / "model.safetensors") for f in folders}
+    assert len(digests) == 1
+    monkeypatch.setattr(minilm, "packaged_minilm_dir", lambda: None)
+    with pytest.raises(SceneError) as err:
+        PackagedEmbedder()
+    msg = str(err.value)
+    assert "\n" not in msg and minilm.MINILM_PACKAGES[0][0] in msg and "pip install" in msg
