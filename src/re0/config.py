@@ -180,8 +180,14 @@ def keys(cls: type = RunConfig, prefix: str = "") -> list[str]:
 
 def _unknown(key: str, known: list[str]) -> SceneError:
     section, _, last = key.rpartition(".")
-    # A known section: the nearest of its own fields; else the nearest keys anywhere.
-    siblings = {k.rpartition(".")[2]: k for k in known if k.rpartition(".")[0] == section}
+    # A known section: the nearest of its own fields or subsections; else the nearest
+    # keys anywhere.
+    depth = section.count(".") + 1 if section else 0
+    siblings = {
+        k.split(".")[depth]: ".".join(k.split(".")[: depth + 1])
+        for k in known
+        if (k.startswith(section + ".") or not section) and k.count(".") >= depth
+    }
     near = [siblings[n] for n in difflib.get_close_matches(last, siblings, n=3, cutoff=0.5)]
     if not near:
         near = difflib.get_close_matches(key, known, n=3, cutoff=0.6)
@@ -296,7 +302,11 @@ def read_config_file(path: Path) -> tuple[dict[str, Any], str | None]:
     try:
         data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
     except (ValueError, yaml.YAMLError) as err:
-        raise SceneError(f"{path}: not valid {path.suffix.lstrip('.') or 'YAML'} ({err})") from err
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        what = getattr(err, "problem", None) or str(err).split("\n", 1)[0]
+        kind = "JSON" if path.suffix.lower() == ".json" else "YAML"
+        raise SceneError(f"{path}: not valid {kind} ({where}{what})") from err
     if not isinstance(data, dict):
         raise SceneError(f"{path}: a config file holds a mapping of settings")
     if isinstance(data.get("config"), dict) and "re0_version" in data:

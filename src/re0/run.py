@@ -131,7 +131,7 @@ def segment_scene(
     """
     from re0.lift.unions import union_scores
     from re0.masks.cache import CachedProvider
-    from re0.masks.providers import default_masks, make_provider
+    from re0.masks.providers import default_masks, make_provider, provider_spec
     from re0.outputs import write_segmentation
     from re0.pictures import camera_views
     from re0.pipeline import segment
@@ -142,6 +142,8 @@ def segment_scene(
     if cfg.refine_poses == "on":
         cfg.registration.enabled = True
     cfg.superpoints.cache = cfg.superpoints.cache and cfg.cache
+    spec = cfg.masks or default_masks()
+    provider_spec(spec)  # an unknown provider fails before any work
     out = prepare_out_dir(Path(out))
     vocab = make_vocab(cfg.vocab)  # before any work: a bad file fails at once
     t0 = time.perf_counter()
@@ -151,7 +153,6 @@ def segment_scene(
     if not isinstance(scene, Scene):
         scene = open_scan(scene, cfg)
     open_s = time.perf_counter() - t0
-    spec = cfg.masks or default_masks()
     if cfg.masks is None and not quiet:
         print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
     provider = make_provider(spec, scene, cfg, cache=cfg.cache)
