@@ -134,14 +134,14 @@ def test_query_reopens_the_scan_in_its_layout(
 ) -> None:
     """``re0 query --save-crops`` re-reads the frames: a TUM scan needs the layout and the
     ``--intrinsics`` the segmentation was given, which summary.json records."""
-    from re0.semantics.search import SegmentationOutput, open_scene
+    from re0.outputs import read_result
+    from re0.semantics.search import open_scene
 
     out = tmp_path / "out"
     argv = ["segment", str(scans / "captum"), "--out", str(out), "--masks", "oracle",
             "--embedder", "none", "--quiet", *STEP, "--intrinsics", _intrinsics(synth)]  # fmt: skip
     assert main(argv) == 0
-    summary = json.loads((out / "summary.json").read_text())
-    scene = open_scene(SegmentationOutput(out, {}, summary))
+    scene = open_scene(read_result(out))
     assert scene.frame_ids == list(np.load(out / "instances.npz")["frame_ids"])
     assert scene.n_points == 0  # frames only: the cloud is not fused again
     frame = next(scene.frames())

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from re0.masks.base import ProviderBase
 from re0.masks.cache import CachedProvider, read_label_png, write_label_png
 from re0.scene.types import Frame, Intrinsics, SceneError
 
@@ -23,7 +24,7 @@ def make_frame(index: int, seed: int, shape: tuple[int, int] = (24, 32)) -> Fram
     )
 
 
-class CountingProvider:
+class CountingProvider(ProviderBase):
     """A tiny fake provider (for the cache only): labels = a threshold of the red channel."""
 
     name = "fake"

@@ -10,6 +10,7 @@ import pytest
 
 from re0.lift.superpoints import SuperpointConfig, cached_fused_segments
 from re0.lift.tsdf import fused_segments, tsdf_mesh
+from re0.masks.base import ProviderBase
 from re0.scene.types import Frame, Intrinsics, Scene
 
 WALL_X = 2.0  # the wall is the plane x = 2, the floor z = 0
@@ -209,7 +210,7 @@ def test_fused_key_follows_the_scan_poses(tmp_path: Path) -> None:
     assert fused_key(pts, cols, scene.frame_ids, cfg, moved.poses) != key
 
 
-class _FailsOnThirdFrame:
+class _FailsOnThirdFrame(ProviderBase):
     """A mask provider that stops the frame loop part-way (a corrupt frame, Ctrl-C)."""
 
     name = "fails"
