@@ -61,7 +61,9 @@ def build_scene(
     first = next(iter(kept.values()))[0]
     csize = image_size(first.color)
     dsize = (
-        npy_size(first.depth) if first.depth.suffix.lower() == ".npy" else image_size(first.depth)
+        npy_size(first.depth)
+        if isinstance(first.depth, Path) and first.depth.suffix.lower() == ".npy"
+        else image_size(first.depth)
     )
     # Calibration files are read (and their errors raised) now, not at the first frame.
     shared = cameras(csize, dsize)

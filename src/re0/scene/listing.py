@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from re0.scene.types import Intrinsics
+from re0.scene.types import FrameBlob, ImageSource, Intrinsics
 
 Cameras = Callable[[tuple[int, int], tuple[int, int]], tuple[Intrinsics, Intrinsics]]
 """(colour (w, h), depth (w, h)) -> (colour intrinsics, depth intrinsics) at those sizes."""
@@ -27,11 +27,13 @@ class FrameEntry:
     fid: int
     """The frame's id (``Frame.index``): unique, and what ``gt_masks/<id>.png`` is named."""
 
-    color: Path
-    """The colour image (any size; JPEG or PNG)."""
+    color: ImageSource
+    """The colour image (any size; JPEG or PNG), or a :class:`FrameBlob` inside a
+    container."""
 
-    depth: Path
-    """The depth image: an integer PNG, or a ``.npy`` array of any numeric type."""
+    depth: ImageSource
+    """The depth image: an integer PNG, a ``.npy`` array of any numeric type, or a
+    :class:`FrameBlob` (PNG bytes or a numeric array)."""
 
     pose: np.ndarray | Callable[[], np.ndarray]
     """Camera-to-world, 4 x 4, OpenCV camera axes; or a function that reads it, called
@@ -107,3 +109,6 @@ def colour_camera(intrinsics: tuple[float, float, float, float]) -> Cameras:
         return ck, ck.scaled(*dsize)
 
     return cams
+
+
+__all__ = ["Cameras", "FrameBlob", "FrameEntry", "FrameListing", "ImageSource"]

@@ -9,18 +9,41 @@ layout reader shares this code, so colour and depth may differ in size in any la
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from re0.scene.types import Intrinsics, SceneError
+from re0.scene.types import FrameBlob, ImageSource, Intrinsics, SceneError
 
 
-def image_size(path: Path) -> tuple[int, int]:
+def open_image(src: ImageSource) -> Image.Image:
+    """A PIL image of a file, or of a :class:`FrameBlob`'s bytes or array (lazy decode,
+    as ``Image.open``; use it in a ``with``)."""
+    if isinstance(src, FrameBlob):
+        data = src.read()
+        if isinstance(data, np.ndarray):
+            return Image.fromarray(data)
+        return Image.open(io.BytesIO(data))
+    return Image.open(src)
+
+
+def _blob_array(src: ImageSource) -> np.ndarray | None:
+    """The decoded array a blob holds (None for a file or encoded bytes)."""
+    if isinstance(src, FrameBlob):
+        data = src.read()
+        return data if isinstance(data, np.ndarray) else None
+    return None
+
+
+def image_size(path: ImageSource) -> tuple[int, int]:
     """(width, height) from the image header, without decoding pixels."""
+    arr = _blob_array(path)
+    if arr is not None:
+        return int(arr.shape[1]), int(arr.shape[0])
     try:
-        with Image.open(path) as im:
+        with open_image(path) as im:
             return im.size
     except (OSError, UnidentifiedImageError) as err:
         raise SceneError(f"{path}: not a readable image") from err
@@ -40,10 +63,10 @@ def color_to_depth_affine(color: Intrinsics, proc: Intrinsics) -> tuple[float, .
     return (ax, 0.0, bx, 0.0, ay, by)
 
 
-def load_color(path: Path, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarray:
+def load_color(path: ImageSource, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarray:
     """Decode a colour image and resample it into the processing camera, (H, W, 3) uint8."""
     try:
-        with Image.open(path) as im:
+        with open_image(path) as im:
             if im.size != (color_k.width, color_k.height):
                 raise SceneError(
                     f"{path}: size {im.size[0]}x{im.size[1]} differs from the scene's colour "
@@ -98,7 +121,7 @@ def resize_nearest(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 def depth_to_metres(
     arr: np.ndarray,
-    path: Path,
+    path: ImageSource,
     depth_size: tuple[int, int],
     size: tuple[int, int],
     scale: float,
@@ -144,7 +167,7 @@ def depth_to_metres(
 
 
 def load_depth(
-    path: Path,
+    path: ImageSource,
     depth_size: tuple[int, int],
     size: tuple[int, int],
     scale: float,
@@ -156,7 +179,7 @@ def load_depth(
     ``invalid`` is a raw value that means "no depth" besides 0 (7-Scenes: 65535).
     """
     try:
-        with Image.open(path) as im:
+        with open_image(path) as im:
             im.load()
             arr = np.asarray(im)
     except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
@@ -167,15 +190,21 @@ def load_depth(
 
 
 def load_depth_any(
-    path: Path,
+    path: ImageSource,
     depth_size: tuple[int, int],
     size: tuple[int, int],
     scale: float,
     max_depth: float,
     invalid: float | None,
 ) -> np.ndarray:
-    """Depth PNG (integer) or ``.npy`` (any numeric) -> (H, W) float32 metres."""
-    if path.suffix.lower() != ".npy":
+    """Depth PNG (integer), ``.npy`` (any numeric) or a blob's array -> (H, W) float32
+    metres."""
+    arr = _blob_array(path)
+    if arr is not None:
+        if arr.ndim != 2 or arr.dtype.kind not in "uif":
+            raise SceneError(f"{path}: depth must be a 2-D numeric array, got {arr.dtype}")
+        return depth_to_metres(arr, path, depth_size, size, scale, max_depth, invalid)
+    if isinstance(path, FrameBlob) or path.suffix.lower() != ".npy":
         return load_depth(
             path, depth_size, size, scale, max_depth, None if invalid is None else int(invalid)
         )

@@ -58,6 +58,38 @@ class Intrinsics:
         )
 
 
+class FrameBlob:
+    """A frame's colour or depth image held inside a container (a ScanNet ``.sens``, a
+    Record3D ``.r3d`` zip), listed where a layout would list a file.
+
+    ``read()`` returns the encoded image (JPEG or PNG bytes, decoded with PIL) or the
+    decoded array: colour (h, w, 3) uint8, depth (h, w) of any numeric type in the
+    layout's units. It is called only for the frames that are used, and may be called
+    more than once (the first frame's is read for the image sizes). ``label`` names the
+    image in messages (``scene0000_00.sens: frame 120 depth``).
+    """
+
+    suffix = ""
+
+    def __init__(self, label: str, read: Callable[[], bytes | np.ndarray]) -> None:
+        self.label = label
+        self.read = read
+
+    def __str__(self) -> str:
+        return self.label
+
+    def __repr__(self) -> str:
+        return f"FrameBlob({self.label!r})"
+
+    def is_file(self) -> bool:
+        """Present by construction: a container lists only what it holds."""
+        return True
+
+
+#: What a frame's image comes from: a file, or an image inside a container.
+ImageSource = Path | FrameBlob
+
+
 @dataclass
 class Frame:
     """One posed RGB-D frame at the processing resolution.
@@ -74,8 +106,9 @@ class Frame:
         Camera-to-world.
     intrinsics : Intrinsics
         Intrinsics at the processing resolution (shared by colour and depth).
-    color_path : Path or None
-        The full-resolution colour image, for crops in later stages.
+    color_path : Path, FrameBlob or None
+        The full-resolution colour image, for crops in later stages
+        (:func:`re0.scene.pixels.open_image` opens either).
     color_intrinsics : Intrinsics or None
         Intrinsics of the full-resolution colour image.
     """
@@ -85,7 +118,7 @@ class Frame:
     depth: np.ndarray
     pose: np.ndarray
     intrinsics: Intrinsics
-    color_path: Path | None = None
+    color_path: Path | FrameBlob | None = None
     color_intrinsics: Intrinsics | None = None
 
     @property

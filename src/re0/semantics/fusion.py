@@ -36,10 +36,11 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import UnidentifiedImageError
 
 from re0.arrays import l2_normalise
 from re0.lift.merge import FrameObservation, frame_table
+from re0.scene.pixels import open_image
 from re0.scene.types import Frame, Intrinsics, Scene, SceneError
 from re0.semantics.embedders import Embedder
 
@@ -312,7 +313,7 @@ def read_color(frame: Frame, use_full_res: bool) -> tuple[np.ndarray, bool]:
     """
     if use_full_res and frame.color_path is not None and frame.color_intrinsics is not None:
         try:
-            with Image.open(frame.color_path) as im:
+            with open_image(frame.color_path) as im:
                 return np.asarray(im.convert("RGB"), dtype=np.uint8), True
         except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
             raise SceneError(f"{frame.color_path}: unreadable colour image ({err})") from err
