@@ -129,6 +129,7 @@ def cmd_query(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub: Any) -> None:
+    from re0.scene.layouts import WRITERS
     from re0.scene.synth import SynthConfig
     from re0.view import ViewConfig
 
@@ -161,7 +162,7 @@ def add_parsers(sub: Any) -> None:
     s.add_argument(
         "--format",
         default="scannet",
-        choices=["scannet", "7scenes", "tum", "manifest"],
+        choices=["scannet", *WRITERS],
         help="layout to write (default: scannet)",
     )
     s.add_argument(

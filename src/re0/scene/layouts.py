@@ -14,7 +14,9 @@ refers to the synthetic cloud's points, is then left out).
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -26,8 +28,15 @@ from re0.scene.sevenscenes import SEVEN_SCENES_INVALID
 from re0.scene.synth import SynthScene
 from re0.scene.tum import TUM_DEPTH_SCALE
 
-#: Layouts :func:`write_layout` writes.
-LAYOUTS: tuple[str, ...] = ("7scenes", "tum", "manifest")
+#: A layout's frame writer: ``(out, scene, cloud=NAME or None, **options) -> frame ids``
+#: in the order of ``scene``'s frames, the ids its reader will give them (for
+#: ``gt_masks/<id>.png``). ``cloud`` is the file name the point cloud is written under
+#: in ``out`` afterwards (None: mesh-free), for a layout that names it.
+FrameWriter = Callable[..., list[int]]
+
+#: Layouts :func:`write_layout` writes, by name (``re0 synth --format``); a writer of a
+#: new layout is added here. ScanNet's is :func:`re0.scene.synth.write_scene`.
+WRITERS: dict[str, FrameWriter] = {}
 
 #: First TUM timestamp written (a plausible Unix time, as in the real sequences).
 TUM_T0 = 1305031102.0
@@ -51,7 +60,7 @@ def _mask(out: Path, fid: int, scene: SynthScene, f: int) -> None:
     Image.fromarray(scene.masks[f]).save(out / "gt_masks" / f"{fid}.png", compress_level=1)
 
 
-def write_7scenes(out: Path, scene: SynthScene) -> list[int]:
+def write_7scenes(out: Path, scene: SynthScene, cloud: str | None = None) -> list[int]:
     """``seq-01/frame-XXXXXX.{color.png,depth.png,pose.txt}`` + ``camera-intrinsics.txt``
     (3 x 3, depth camera); invalid depth written as 65535, as the Kinect data has it."""
     seq = out / "seq-01"
@@ -68,7 +77,7 @@ def write_7scenes(out: Path, scene: SynthScene) -> list[int]:
     return ids
 
 
-def write_tum(out: Path, scene: SynthScene) -> list[int]:
+def write_tum(out: Path, scene: SynthScene, cloud: str | None = None) -> list[int]:
     """``rgb.txt``, ``depth.txt``, ``groundtruth.txt`` at 30 Hz; each depth image 5 ms
     after its colour image (association by nearest timestamp), poses as quaternions."""
     (out / "rgb").mkdir(parents=True, exist_ok=True)
@@ -139,10 +148,13 @@ def write_manifest(
     return list(range(scene.poses.shape[0]))
 
 
+WRITERS.update({"7scenes": write_7scenes, "tum": write_tum, "manifest": write_manifest})
+
+
 def write_layout(
-    out_dir: Path | str, scene: SynthScene, fmt: str, *, cloud: bool = True, **options: str
+    out_dir: Path | str, scene: SynthScene, fmt: str, *, cloud: bool = True, **options: Any
 ) -> Path:
-    """Write ``scene`` in layout ``fmt`` (one of :data:`LAYOUTS`) into ``out_dir``.
+    """Write ``scene`` in layout ``fmt`` (one of :data:`WRITERS`) into ``out_dir``.
 
     Parameters
     ----------
@@ -161,19 +173,14 @@ def write_layout(
     Path
         ``out_dir``.
     """
-    if fmt not in LAYOUTS:
-        raise ValueError(f"layout {fmt!r}: choose from {', '.join(LAYOUTS)}")
+    if fmt not in WRITERS:
+        raise ValueError(f"layout {fmt!r}: choose from {', '.join(WRITERS)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "gt_masks").mkdir(exist_ok=True)
     name = out.name
     ply = f"{name}.ply" if cloud else None
-    if fmt == "7scenes":
-        ids = write_7scenes(out, scene)
-    elif fmt == "tum":
-        ids = write_tum(out, scene)
-    else:
-        ids = write_manifest(out, scene, cloud=ply, **options)
+    ids = WRITERS[fmt](out, scene, cloud=ply, **options)
     for f, fid in enumerate(ids):
         _mask(out, fid, scene, f)
     if ply is not None:
