@@ -163,6 +163,7 @@ def cmd_masks(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from re0.masks.cache import write_label_png
+    from re0.masks.formats import list_mask_files, write_rle_json
     from re0.masks.providers import make_provider
     from re0.outputs import prepare_out_dir
     from re0.pipeline import predict_frames
@@ -178,16 +179,28 @@ def cmd_masks(args: argparse.Namespace) -> int:
         unit="frame",
         disable=True if args.quiet else None,
     )
+    suffix, write = (".json", write_rle_json) if args.as_ == "rle" else (".png", write_label_png)
+    # A frame's file of another kind already there would make the folder ambiguous to
+    # precomputed:DIR; it may be someone's own masks, so refuse rather than delete it.
+    wanted = {str(i) for i in scene.frame_ids}
+    clash = [p for p in list_mask_files(out) if p.stem in wanted and p.suffix != suffix]
+    if clash:
+        raise SceneError(
+            f"{out}: already holds masks of another kind ({clash[0].name}"
+            f"{f' and {len(clash) - 1} more' if len(clash) > 1 else ''}); "
+            "choose another --out or remove them"
+        )
     n = 0
     for frame, labels in predict_frames(scene, provider):
-        write_label_png(out / f"{frame.index}.png", labels)
+        write(out / f"{frame.index}{suffix}", labels)
         n += 1
         bar.update(1)
     bar.close()
     hits = getattr(provider, "hits", 0)  # only the mask cache counts hits
     h, w = cfg.read.size
+    kind = "COCO RLE mask files" if args.as_ == "rle" else "label images"
     print(
-        f"{n} label images ({args.masks}, {h}x{w}) written to {out} ({hits} from the mask "
+        f"{n} {kind} ({args.masks}, {h}x{w}) written to {out} ({hits} from the mask "
         f"cache); use them with --masks precomputed:{out}"
     )
     return 0
@@ -263,10 +276,19 @@ def add_parsers(sub: Any) -> None:
         "masks",
         help="write the 2D label images of a scan (and cache them)",
         description="Run a mask provider over a scan's frames and write one label PNG per "
-        "frame (DIR/N.png, 0 = background): the format --masks precomputed:DIR reads.",
+        "frame (DIR/N.png, 0 = background), or with --as rle one COCO RLE JSON list of "
+        "masks per frame (DIR/N.json, as SAM writes them): formats --masks "
+        "precomputed:DIR reads.",
     )
     s.add_argument("scene", type=Path, help=SCAN_HELP)
-    s.add_argument("--out", type=Path, required=True, help="folder for N.png label images")
+    s.add_argument("--out", type=Path, required=True, help="folder for the per-frame files")
+    s.add_argument(
+        "--as",
+        dest="as_",
+        choices=["png", "rle"],
+        default="png",
+        help="png: N.png label images (default); rle: N.json COCO RLE masks",
+    )
     add_masks_option(s, "sam")
     add_config_options(s)
     add_frame_options(s.add_argument_group("frames"))

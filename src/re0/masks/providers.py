@@ -20,6 +20,7 @@ import numpy as np
 from re0.lift.merge import union_min
 from re0.masks.base import MaskProvider, ProviderBase
 from re0.masks.cache import CachedProvider, read_label_png, write_label_png
+from re0.masks.formats import is_transposed, list_mask_files, mask_files, read_mask_file
 from re0.registry import DEFAULT_MASKS, MASK_PROVIDERS, MaskProviderSpec, split_spec
 from re0.scene.types import Frame, Scene, SceneError
 
@@ -40,9 +41,14 @@ def _key(name: str, cfg: object) -> str:
 
 
 class PrecomputedProvider(ProviderBase):
-    """Label images made elsewhere (CropFormer, SAM exports, ``re0 masks``): ``DIR/N.png``.
+    """Masks made elsewhere (CropFormer, SAM exports, ``re0 masks``), one file per frame:
+    ``DIR/N.png`` label images, ``DIR/N.json`` SAM COCO RLE masks, or ``DIR/N.npy`` /
+    ``DIR/N.npz`` boolean stacks (:mod:`re0.masks.formats`: which, and how overlapping
+    masks are painted).
 
-    Images of any size are resized nearest-neighbour to the processing resolution.
+    Masks of any size are resized nearest-neighbour to the processing resolution, except
+    the frame's size with height and width swapped, which is an error. They are not
+    cached: they are files already.
     """
 
     def __init__(self, folder: Path, scene: Scene | None = None) -> None:
@@ -50,9 +56,11 @@ class PrecomputedProvider(ProviderBase):
         self.name = f"precomputed:{self.folder}"
         if not self.folder.is_dir():
             raise SceneError(f"{self.folder}: mask folder not found")
-        self.files = {int(p.stem): p for p in self.folder.glob("*.png") if p.stem.isdigit()}
+        self.files = mask_files(self.folder)
         if not self.files:
-            raise SceneError(f"{self.folder}: no mask images (expected N.png per frame)")
+            raise SceneError(
+                f"{self.folder}: no mask files (expected N.png, N.json, N.npy or N.npz per frame)"
+            )
         if scene is not None:
             missing = [f for f in scene.frame_ids if f not in self.files]
             if missing:
@@ -66,7 +74,14 @@ class PrecomputedProvider(ProviderBase):
         path = self.files.get(frame.index)
         if path is None:
             raise SceneError(f"{self.folder / f'{frame.index}.png'}: mask image missing")
-        return resize_labels(read_label_png(path), frame.shape)
+        labels = read_mask_file(path, frame.shape)
+        size = (int(labels.shape[0]), int(labels.shape[1]))
+        if is_transposed(size, frame.shape):
+            raise SceneError(
+                f"{path}: masks are {size[0]}x{size[1]} (HxW) for a "
+                f"{frame.shape[0]}x{frame.shape[1]} frame: height and width swapped?"
+            )
+        return resize_labels(labels, frame.shape)
 
     def cache_key(self) -> str:
         return _key(self.name, None)
@@ -248,8 +263,7 @@ def _sam_present() -> bool:
 
 
 def _precomputed_files(arg: str | None) -> list[Path]:
-    folder = Path(arg or "")
-    return sorted(folder.glob("*.png")) if folder.is_dir() else []
+    return list_mask_files(Path(arg or ""))
 
 
 for _spec in (
@@ -281,7 +295,8 @@ for _spec in (
         lambda a, scene, cfg: PrecomputedProvider(Path(a or ""), scene),
         arg="DIR",
         files=_precomputed_files,
-        help="label images made elsewhere, DIR/N.png (re0 masks writes them)",
+        help="masks made elsewhere: DIR/N.png label images (re0 masks writes them), "
+        "N.json SAM COCO RLE, N.npy / N.npz boolean stacks",
     ),
 ):
     MASK_PROVIDERS.add(_spec.name, _spec)
