@@ -208,9 +208,12 @@ def write_segmentation(
             lines.append(f"pred_mask/{fname} {int(u_lab)} {float(u_score):.6f}\n")
         _write_bytes(stage / f"{scene_name}.txt", "".join(lines).encode())
         names["submission"] = out / f"{scene_name}.txt"
-        # PLY coloured by instance
+        # PLY coloured by instance, with each point's instance and class id as int32
+        # vertex properties: scalar fields to filter by in CloudCompare or MeshLab.
         colors = instance_colors(k)[point_instance]
-        write_ply(stage / f"{scene_name}_instances.ply", points, colors)
+        point_label = np.r_[0, lab][point_instance]  # 0 = no instance or unknown class
+        ids = {"instance": point_instance.astype(np.int32), "label": point_label.astype(np.int32)}
+        write_ply(stage / f"{scene_name}_instances.ply", points, colors, fields=ids)
         names["ply"] = out / f"{scene_name}_instances.ply"
         names.update(_write_extra_plys(stage, out, scene_name, points, point_instance, lab,
                                        colors, fused_colors, export_instances))  # fmt: skip

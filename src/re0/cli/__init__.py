@@ -2,8 +2,9 @@
 
 Errors meant for users (:class:`re0.scene.types.SceneError`) are printed as one line
 and exit with status 2; anything else is a bug and shows its traceback. The commands
-live in :mod:`re0.cli.segment` (running re0 on scans) and :mod:`re0.cli.tools` (the
-rest); their run options in :mod:`re0.cli.options`.
+live in :mod:`re0.cli.segment` (running re0 on scans), :mod:`re0.cli.export` (results
+for other viewers) and :mod:`re0.cli.tools` (the rest); their run options in
+:mod:`re0.cli.options`.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def _warn_one_line(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from re0.cli import segment, tools
+    from re0.cli import export, segment, tools
 
     p = argparse.ArgumentParser(
         prog="re0",
@@ -34,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     segment.add_parsers(sub)
     tools.add_parsers(sub)
+    export.add_parsers(sub)
     return p
 
 

@@ -10,7 +10,7 @@ appears complete or not at all.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -158,8 +158,10 @@ def write_ply(
     colors: np.ndarray,
     binary: bool = True,
     comments: Sequence[str] = (),
+    fields: Mapping[str, np.ndarray] | None = None,
 ) -> Path:
-    """Write a coloured point cloud as a PLY file (x y z float, red green blue uchar).
+    """Write a coloured point cloud as a PLY file (x y z float, red green blue uchar, then
+    any per-vertex ``fields``).
 
     The file is written to a temporary name in the same folder and renamed over
     ``path``, so readers never see a half-written file.
@@ -176,6 +178,10 @@ def write_ply(
         Binary little-endian (default) or ASCII.
     comments : sequence of str
         Header comment lines.
+    fields : mapping of str to (N,) array, optional
+        More vertex properties after the colour, in this order, each of its array's
+        dtype (e.g. int32 ``instance`` and ``label``, which CloudCompare and MeshLab show
+        as scalar fields).
 
     Returns
     -------
@@ -189,11 +195,20 @@ def write_ply(
         raise ValueError(f"points must be (N, 3), got {points.shape}")
     if colors.shape != points.shape:
         raise ValueError(f"colors must be {points.shape}, got {colors.shape}")
-    vertex = np.empty(points.shape[0], dtype=_VERTEX_DTYPE)
+    extra = {name: np.asarray(v) for name, v in (fields or {}).items()}
+    for name, v in extra.items():
+        if v.shape != (points.shape[0],):
+            raise ValueError(f"field {name!r} must be ({points.shape[0]},), got {v.shape}")
+    dtype = np.dtype(
+        [*_VERTEX_DTYPE.descr, *((n, v.dtype.newbyteorder("<")) for n, v in extra.items())]
+    )
+    vertex = np.empty(points.shape[0], dtype=dtype)
     for i, key in enumerate(("x", "y", "z")):
         vertex[key] = points[:, i]
     for i, key in enumerate(("red", "green", "blue")):
         vertex[key] = colors[:, i]
+    for name, v in extra.items():
+        vertex[name] = v
     element = PlyElement.describe(vertex, "vertex")
     ply = PlyData([element], text=not binary, byte_order="<", comments=list(comments))
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
