@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from plyfile import PlyData, PlyElement
@@ -68,6 +68,8 @@ def read_mesh(path: Path | str) -> Mesh:
         past its vertices.
     """
     path = Path(path)
+    if path.suffix.lower() == ".obj":
+        return _read_obj(path)
     try:
         ply = _read(path)
     except FileNotFoundError as err:
@@ -77,6 +79,37 @@ def read_mesh(path: Path | str) -> Mesh:
         raise SceneError(f"{path}: not a readable PLY file ({msg})") from err
     points, colors = _vertices(path, ply)
     return Mesh(points, colors, _faces(path, ply, len(points)))
+
+
+def _read_obj(path: Path) -> Mesh:
+    """A Wavefront ``.obj`` mesh (the 3D Scanner App's export): its vertices, their colours
+    where the file has them (else grey) and its triangles, read with trimesh."""
+    import trimesh
+
+    if not path.is_file():
+        raise SceneError(f"{path}: missing")
+    try:
+        # No forced type: a vertex-only file loads as a point cloud, several parts as a
+        # scene (concatenated), a mesh as itself.
+        mesh: Any = trimesh.load(str(path), file_type="obj", process=False)
+        if isinstance(mesh, trimesh.Scene):
+            mesh = mesh.to_geometry()
+    except Exception as err:  # trimesh raises several unrelated types on bad input
+        raise SceneError(f"{path}: not a readable OBJ file ({err})") from err
+    points = np.asarray(getattr(mesh, "vertices", []), np.float32).reshape(-1, 3)
+    if points.shape[0] == 0 or not np.isfinite(points).all():
+        raise SceneError(f"{path}: no vertices, or non-finite ones")
+    colors = np.full((points.shape[0], 3), DEFAULT_GREY, np.uint8)
+    visual: Any = getattr(mesh, "visual", None)
+    try:
+        if getattr(visual, "kind", None) == "texture":
+            visual = visual.to_color()
+        if getattr(visual, "kind", None) == "vertex":
+            colors = np.asarray(visual.vertex_colors, np.uint8)[:, :3]
+    except Exception:  # noqa: BLE001 - a texture that cannot be sampled leaves grey
+        pass
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), np.int64).reshape(-1, 3)
+    return Mesh(points, colors, faces if faces.size else None)
 
 
 def _faces(path: Path, ply: PlyData, n_points: int) -> np.ndarray | None:
