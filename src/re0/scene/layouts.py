@@ -22,6 +22,12 @@ import numpy as np
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from re0.scene.capture_writers import (
+    write_nerfstudio,
+    write_record3d,
+    write_replica,
+    write_scanner_app,
+)
 from re0.scene.manifest import manifest_pose
 from re0.scene.ply import write_ply
 from re0.scene.sevenscenes import SEVEN_SCENES_INVALID
@@ -149,6 +155,10 @@ def write_manifest(
 
 
 WRITERS.update({"7scenes": write_7scenes, "tum": write_tum, "manifest": write_manifest})
+WRITERS["nerfstudio"] = write_nerfstudio
+WRITERS["record3d"] = write_record3d
+WRITERS["3dscanner"] = write_scanner_app
+WRITERS["replica"] = write_replica
 
 
 def write_layout(

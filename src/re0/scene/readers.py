@@ -24,7 +24,11 @@ from re0.scene.files import find_point_cloud, point_cloud_or_none
 from re0.scene.fuse import fuse_point_cloud
 from re0.scene.listing import colour_camera
 from re0.scene.manifest import MANIFEST_NAMES, ManifestLayout
+from re0.scene.nerfstudio import NerfstudioLayout
 from re0.scene.ply import read_mesh, write_ply
+from re0.scene.record3d import Record3dLayout
+from re0.scene.replica import ReplicaLayout
+from re0.scene.scanner_app import ScannerAppLayout
 from re0.scene.scannet import ScanNetLayout
 from re0.scene.sevenscenes import SevenScenesLayout
 from re0.scene.tum import TumLayout
@@ -38,6 +42,11 @@ scan_layout("scannet", priority=90, help="ScanNet color/")(ScanNetLayout)
 scan_layout("7scenes", priority=30, help="7-Scenes seq-XX/frame-*.pose.txt")(SevenScenesLayout)
 scan_layout("tum", priority=20, help="TUM rgb.txt + depth.txt")(TumLayout)
 scan_layout("manifest", priority=10, help=" or ".join(MANIFEST_NAMES))(ManifestLayout)
+# nerfstudio before the manifest, which would take a transforms.json path for its own.
+scan_layout("nerfstudio", priority=9, help="nerfstudio transforms.json")(NerfstudioLayout)
+scan_layout("replica", priority=35, help="Replica results/ + traj.txt")(ReplicaLayout)
+scan_layout("record3d", priority=40, help="Record3D .r3d")(Record3dLayout)
+scan_layout("3dscanner", priority=45, help="3D Scanner App frame_N.json")(ScannerAppLayout)
 
 
 @dataclass
