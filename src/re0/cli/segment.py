@@ -162,7 +162,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_masks(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from re0.masks.cache import write_label_png
+    from re0.masks.cache import CachedProvider, write_label_png
     from re0.masks.formats import list_mask_files, write_rle_json
     from re0.masks.providers import make_provider
     from re0.outputs import prepare_out_dir
@@ -196,7 +196,7 @@ def cmd_masks(args: argparse.Namespace) -> int:
         n += 1
         bar.update(1)
     bar.close()
-    hits = getattr(provider, "hits", 0)  # only the mask cache counts hits
+    hits = provider.hits if isinstance(provider, CachedProvider) else 0
     h, w = cfg.read.size
     kind = "COCO RLE mask files" if args.as_ == "rle" else "label images"
     print(
