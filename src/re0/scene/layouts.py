@@ -30,6 +30,12 @@ from re0.scene.capture_writers import (
 )
 from re0.scene.manifest import manifest_pose
 from re0.scene.ply import write_ply
+from re0.scene.scannet_writers import (
+    write_maskclustering,
+    write_open3dis,
+    write_sai3d,
+    write_sens_scan,
+)
 from re0.scene.sevenscenes import SEVEN_SCENES_INVALID
 from re0.scene.synth import SynthScene
 from re0.scene.tum import TUM_DEPTH_SCALE
@@ -159,6 +165,10 @@ WRITERS["nerfstudio"] = write_nerfstudio
 WRITERS["record3d"] = write_record3d
 WRITERS["3dscanner"] = write_scanner_app
 WRITERS["replica"] = write_replica
+WRITERS["sens"] = write_sens_scan
+WRITERS["sai3d"] = write_sai3d
+WRITERS["open3dis"] = write_open3dis
+WRITERS["maskclustering"] = write_maskclustering
 
 
 def write_layout(

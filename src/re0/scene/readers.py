@@ -30,6 +30,8 @@ from re0.scene.record3d import Record3dLayout
 from re0.scene.replica import ReplicaLayout
 from re0.scene.scanner_app import ScannerAppLayout
 from re0.scene.scannet import ScanNetLayout
+from re0.scene.scannet_variants import MaskClusteringLayout, Open3disLayout, Sai3dLayout
+from re0.scene.sens import SensLayout
 from re0.scene.sevenscenes import SevenScenesLayout
 from re0.scene.tum import TumLayout
 from re0.scene.types import Scene, SceneError
@@ -47,6 +49,14 @@ scan_layout("nerfstudio", priority=9, help="nerfstudio transforms.json")(Nerfstu
 scan_layout("replica", priority=35, help="Replica results/ + traj.txt")(ReplicaLayout)
 scan_layout("record3d", priority=40, help="Record3D .r3d")(Record3dLayout)
 scan_layout("3dscanner", priority=45, help="3D Scanner App frame_N.json")(ScannerAppLayout)
+# The peers' ScanNet variants before ScanNet: their folders may hold a color/ folder too.
+scan_layout("sai3d", priority=80, help="SAI3D NNNNN.jpg + intrinsic_color.txt")(Sai3dLayout)
+scan_layout("maskclustering", priority=82, help="color_640/ + intrinsic_640.txt")(
+    MaskClusteringLayout
+)
+scan_layout("open3dis", priority=84, help="Open3DIS color/ + intrinsic.txt")(Open3disLayout)
+# A raw .sens after ScanNet: a folder that holds an export beside its .sens reads as before.
+scan_layout("sens", priority=95, help="ScanNet <scene>.sens")(SensLayout)
 
 
 @dataclass
