@@ -136,8 +136,8 @@ def add_parsers(sub: Any) -> None:
     s = sub.add_parser(
         "synth",
         help="write a synthetic room with exact ground truth",
-        description="Write a synthetic scene (ScanNet layout, or --format 7scenes, tum, "
-        "manifest), with gt/<scene>.txt and per-frame gt_masks/N.png.",
+        description="Write a synthetic scene in the ScanNet layout, or in any layout "
+        "--format names, with gt/<scene>.txt and per-frame gt_masks/N.png.",
     )
     s.add_argument("out", type=Path, help="scene folder to write (its name is the scene id)")
     s.add_argument("--seed", type=int, default=0, help="layout and colour seed (default: 0)")
