@@ -284,13 +284,7 @@ def test_scanner_app_and_replica_bad_files(small: SynthScene, tmp_path: Path) ->
 
 # ------------------------------------------------------------------- segmentation round trip
 
-FRAMES = 60
 STEP = ["--frame-step", "5", "--min-frames", "0"]
-
-
-@pytest.fixture(scope="module")
-def synth() -> SynthScene:
-    return generate(SynthConfig(seed=3, frames=FRAMES))
 
 
 def _ap(synth: SynthScene, out: Path, name: str) -> dict:

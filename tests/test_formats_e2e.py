@@ -18,15 +18,10 @@ from re0.cli import main
 from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.scene.layouts import write_layout
 from re0.scene.ply import read_ply
-from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
+from re0.scene.synth import SynthScene, write_scene
 
-FRAMES = 60
+FRAMES = 60  # of the shared synth fixture (conftest.py)
 STEP = ["--frame-step", "5", "--min-frames", "0"]
-
-
-@pytest.fixture(scope="module")
-def synth() -> SynthScene:
-    return generate(SynthConfig(seed=3, frames=FRAMES))
 
 
 @pytest.fixture(scope="module")

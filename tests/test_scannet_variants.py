@@ -19,16 +19,11 @@ from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.layouts import write_layout
 from re0.scene.ply import read_ply, write_ply
 from re0.scene.readers import detect_format, open_scene
-from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
+from re0.scene.synth import SynthScene, write_scene
 
-FRAMES = 60
+FRAMES = 60  # of the shared synth fixture (conftest.py)
 STEP = ["--frame-step", "5", "--min-frames", "0"]
 VARIANTS = ("sai3d", "open3dis", "maskclustering")
-
-
-@pytest.fixture(scope="module")
-def synth() -> SynthScene:
-    return generate(SynthConfig(seed=3, frames=FRAMES))
 
 
 @pytest.fixture(scope="module")

@@ -22,16 +22,11 @@ from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.layouts import write_layout
 from re0.scene.ply import read_ply
 from re0.scene.readers import detect_format, open_scene
-from re0.scene.synth import SynthConfig, SynthScene, generate
+from re0.scene.synth import SynthScene
 from re0.scene.types import SceneError
 
-FRAMES = 60
+FRAMES = 60  # of the shared synth fixture (conftest.py)
 STEP = ["--frame-step", "5", "--min-frames", "0"]
-
-
-@pytest.fixture(scope="module")
-def synth() -> SynthScene:
-    return generate(SynthConfig(seed=3, frames=FRAMES))
 
 
 @pytest.fixture(scope="module")
