@@ -124,16 +124,19 @@ def test_fused_segments_are_cached_without_reading_frames_again(tmp_path: Path) 
         reads.append(i)
         return frames[i]
 
+    def key(i: int) -> Frame:  # the scan's reader, for the key (depth, intrinsics, pose)
+        return frames[i]
+
     cfg = SuperpointConfig()
-    first = cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, cfg, tmp_path)
-    again = cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, cfg, tmp_path)
+    first = cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, cfg, tmp_path, read_frame=key)
+    again = cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, cfg, tmp_path, read_frame=key)
     assert first is not None and again is not None and reads == [0, 1, 2, 3, 4]
     np.testing.assert_array_equal(first, again)
     # Other frames: another entry; a frame cap reads that many, spread over the scan.
-    cached_fused_segments(pts, cols, [0, 1, 2], load, cfg, tmp_path)
+    cached_fused_segments(pts, cols, [0, 1, 2], load, cfg, tmp_path, read_frame=key)
     assert reads[5:] == [0, 1, 2]
     capped = SuperpointConfig(fused_max_frames=3)
-    cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, capped, tmp_path)
+    cached_fused_segments(pts, cols, [0, 1, 2, 3, 4], load, capped, tmp_path, read_frame=key)
     assert reads[8:] == [0, 2, 4]
 
 

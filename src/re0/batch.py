@@ -3,7 +3,7 @@
 Every scene folder under ROOT is one task that runs exactly what ``re0 segment`` runs
 (:func:`re0.run.segment_scene` with the batch's :class:`~re0.config.RunConfig`), into
 ``OUTROOT/<scene>/``. A scene whose ``summary.json`` carries the same fingerprint
-(inputs' names, sizes and modification times, the full config, the files the config's
+(its files' names and contents, the full config, the contents of the files the config's
 mask provider and embedder declare they read, the re0 version) is
 skipped: its status is ``cached`` and it costs no computation. Masks of model-backed
 providers come from the on-disk mask cache, so a rerun after a crash recomputes only
@@ -19,11 +19,14 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from re0 import __version__
 from re0.config import RunConfig
 from re0.scene.types import SceneError
+
+if TYPE_CHECKING:
+    from re0.filehash import HashCache
 
 
 @dataclass
@@ -100,25 +103,48 @@ def config_files(config: RunConfig) -> list[Path]:
     return files
 
 
-def fingerprint(scene_dir: Path, config: RunConfig) -> str:
-    """Hash of what a scene's result depends on: input files (name, size, mtime), the
-    config's dict, the contents of the files it names (:func:`config_files`), the re0
-    version. Cheap: no scene file contents are read."""
+def _content(memo: HashCache, path: Path) -> str:
+    """The file's sha256; for one that cannot be read (no permission, a dangling link)
+    its size and time, as before contents were hashed: the scan's reader, not the
+    fingerprint, reports a file it needs and cannot read."""
+    try:
+        return memo.digest(path)
+    except OSError:
+        try:
+            st = path.stat()
+        except OSError:
+            return "unreadable"
+        return f"unreadable {st.st_size} {st.st_mtime_ns}"
+
+
+def fingerprint(scene_dir: Path, config: RunConfig, hashes: HashCache | None = None) -> str:
+    """Hash of what a scene's result depends on: the scene's files (relative names and
+    the sha256 of their bytes), the config's dict, the contents of a ``--vocab`` file and
+    of the files the config names (:func:`config_files`), the re0 version.
+
+    The file hashes go through ``hashes`` (default: the on-disk memo of
+    :mod:`re0.filehash`, keyed by path, size, mtime, ctime and inode), so a rerun over
+    unchanged scans reads no file contents, while a file rewritten in place with its
+    size and modification time restored is hashed again (its ctime moved)."""
+    from re0.filehash import HashCache
+
+    memo = hashes if hashes is not None else HashCache()
     h = hashlib.sha256()
     h.update(__version__.encode())
     h.update(json.dumps(config.to_dict(), sort_keys=True).encode())
-    if config.vocab and Path(config.vocab).is_file():
-        h.update(Path(config.vocab).read_bytes())
-    for p in config_files(config):  # model folders can be large: their stats, not bytes
-        if p.is_file():
-            st = p.stat()
-            h.update(f"{p}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    for dirpath, dirnames, filenames in os.walk(scene_dir):
-        dirnames.sort()
-        for name in sorted(filenames):
-            p = Path(dirpath) / name
-            st = p.stat()
-            h.update(f"{p.relative_to(scene_dir)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    try:
+        if config.vocab and Path(config.vocab).is_file():
+            h.update(memo.digest(Path(config.vocab)).encode())
+        for p in config_files(config):
+            if p.is_file():
+                h.update(f"{p}\0{memo.digest(p)}\n".encode())
+        for dirpath, dirnames, filenames in os.walk(scene_dir):
+            dirnames.sort()
+            for name in sorted(filenames):
+                p = Path(dirpath) / name
+                h.update(f"{p.relative_to(scene_dir)}\0{_content(memo, p)}\n".encode())
+    finally:
+        memo.save()
     return h.hexdigest()[:32]
 
 

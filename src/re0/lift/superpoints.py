@@ -341,11 +341,15 @@ def fused_key(
     config: SuperpointConfig,
     poses: dict[int, np.ndarray] | None = None,
     refined: str = "",
+    read_frame: Callable[[int], Frame] | None = None,
 ) -> str:
     """Content hash of a cloud, the frames its TSDF is fused from, the TSDF settings, the
     scan's ``poses`` of those frames (:attr:`Scene.poses`; None = unknown, the frame ids
-    alone then stand for them) and ``refined`` ("" = the scan's poses are fused, else the
-    settings of the refinement that moved them)."""
+    alone then stand for them), ``refined`` ("" = the scan's poses are fused, else the
+    settings of the refinement that moved them) and, with ``read_frame`` (the scan's
+    :attr:`Scene.load_frame`), what the TSDF reads of each of those frames: its depth in
+    metres at the processing resolution (another depth file or ``--depth-scale`` is
+    another entry), its intrinsics and its pose."""
     h = _content_hash(np.asarray(points, np.float32), np.asarray(colors, np.uint8))
     c = config
     settings: tuple[float, ...] = (c.fused_voxel, c.fused_truncation, c.fused_band, c.fused_k)
@@ -354,6 +358,15 @@ def fused_key(
     h.update(repr(("tsdf", _TSDF_VERSION, frames, settings, refined)).encode())
     if poses is not None:  # edited pose files, a benchmark's perturbation: a new entry
         h.update(np.stack([np.asarray(poses[f], np.float64) for f in frames]).tobytes())
+    if read_frame is not None:
+        for fid in frames:  # one frame at a time: never all held
+            fr = read_frame(fid)
+            k = fr.intrinsics
+            depth = np.ascontiguousarray(fr.depth)
+            vals = (float(k.fx), float(k.fy), float(k.cx), float(k.cy), k.width, k.height)
+            h.update(f"|frame {fid}:{depth.dtype.str}{depth.shape}{vals!r}|".encode())
+            h.update(depth.tobytes())
+            h.update(np.ascontiguousarray(fr.pose, np.float64).tobytes())
     return h.hexdigest()
 
 
@@ -376,11 +389,15 @@ def cached_fused_segments(
     cache_dir: Path | str | None = None,
     poses: dict[int, np.ndarray] | None = None,
     refined: str = "",
+    read_frame: Callable[[int], Frame] | None = None,
 ) -> np.ndarray | None:
     """:func:`re0.lift.tsdf.fused_segments` of the cloud and the frames
     :func:`tsdf_frames` picks from ``frame_ids`` (read with ``load_frame`` only on a cache
     miss), through the on-disk cache when ``config.cache``; None when no mesh can be made
-    (not cached: that test is quick). ``poses``, ``refined``: see :func:`fused_key`."""
+    (not cached: that test is quick). ``poses``, ``refined``: see :func:`fused_key`.
+    The key hashes the depth, intrinsics and pose of those frames as ``read_frame``
+    gives them (default ``load_frame``; pass the scan's own reader when ``load_frame``
+    waits for refined poses): at most ``fused_max_frames`` frames read on a hit."""
     from re0.lift.tsdf import fused_segments
 
     def build() -> np.ndarray | None:
@@ -394,7 +411,7 @@ def cached_fused_segments(
     if not config.cache:
         return build()
     return _through_cache(
-        fused_key(points, colors, frame_ids, config, poses, refined),
+        fused_key(points, colors, frame_ids, config, poses, refined, read_frame or load_frame),
         len(points),
         build,
         cache_dir,

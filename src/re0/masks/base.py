@@ -20,7 +20,11 @@ class MaskProvider(Protocol):
     ``predict_batch`` labels several frames at once, ``frames_per_encoder`` at a time
     is what the provider prefers; ``batch_dependent`` says a frame's masks depend on the
     frames computed with it (the mask cache then keys entries by the batch).
-    :class:`ProviderBase` gives the one-frame-at-a-time defaults.
+    An optional ``frame_inputs`` attribute names the frame fields the masks depend on
+    (of :data:`re0.masks.cache.FRAME_FIELDS`: ``color``, ``depth``, ``intrinsics``,
+    ``pose``, ``index``); the mask cache hashes exactly those, and all of them for a
+    provider that declares none. :class:`ProviderBase` gives the one-frame-at-a-time
+    defaults.
     """
 
     name: str

@@ -4,8 +4,12 @@ A cache entry is one label PNG, named by a key over
 
 - the provider's :meth:`cache_key` (for ``sam``: the hash of the ONNX files plus every
   config field), and
-- the frame's content: the sha256 of its colour bytes at the processing resolution
-  (with the shape), so the same image at another ``--size`` is another entry.
+- the frame's content: the sha256 of each frame field the provider reads, as it declares
+  in ``frame_inputs`` (:data:`FRAME_FIELDS`; a provider that declares nothing is taken
+  to read them all): the colour at the processing resolution with its shape (so the same
+  image at another ``--size`` is another entry), the depth in metres at that resolution
+  (so another depth file or ``--depth-scale`` is another entry), the intrinsics, the
+  pose, the frame number. ``sam`` reads the colour only, ``classical`` colour and depth.
 
 So rerunning segmentation (or changing 3D settings) never recomputes masks, while any
 change to the model, the provider config or the frame invalidates exactly its entries.
@@ -23,6 +27,7 @@ import os
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -95,11 +100,52 @@ def read_label_png(path: str | os.PathLike[str]) -> np.ndarray:
     return arr.astype(np.int32)
 
 
-def frame_digest(frame: Frame) -> str:
-    """sha256 of the frame's colour at the processing resolution (shape included)."""
+#: The frame fields a provider may declare in ``frame_inputs``, in hashing order.
+FRAME_FIELDS = ("color", "depth", "intrinsics", "pose", "index")
+
+
+def frame_inputs(provider: object) -> tuple[str, ...]:
+    """The frame fields ``provider`` declares it reads (``frame_inputs``), in
+    :data:`FRAME_FIELDS` order; all of them when it declares none (never too few)."""
+    declared = getattr(provider, "frame_inputs", None)
+    if declared is None:
+        return FRAME_FIELDS
+    unknown = set(declared) - set(FRAME_FIELDS)
+    if unknown:
+        raise ValueError(
+            f"mask provider {getattr(provider, 'name', provider)!r}: frame_inputs "
+            f"{sorted(unknown)} not among {FRAME_FIELDS}"
+        )
+    return tuple(f for f in FRAME_FIELDS if f in declared)
+
+
+def _array(h: Any, tag: str, arr: np.ndarray) -> None:
+    a = np.ascontiguousarray(arr)
+    h.update(f"|{tag}:{a.dtype.str}{a.shape}|".encode())
+    h.update(a.tobytes())
+
+
+def frame_digest(frame: Frame, fields: Sequence[str] = ("color",)) -> str:
+    """sha256 of the frame's ``fields`` (:data:`FRAME_FIELDS`) at the processing
+    resolution, shapes included. The colour alone hashes as it always has (entries of
+    colour-only providers made before depth was keyed stay valid); every other field
+    adds its dtype, shape and bytes (depth in metres: a scale change shows)."""
     color = np.ascontiguousarray(frame.color, dtype=np.uint8)
     h = hashlib.sha256(str(color.shape).encode())
-    h.update(color.tobytes())
+    if "color" in fields:
+        h.update(color.tobytes())
+    else:
+        h.update(b"|no-color|")
+    if "depth" in fields:
+        _array(h, "depth", frame.depth)
+    if "intrinsics" in fields:
+        k = frame.intrinsics
+        vals = (float(k.fx), float(k.fy), float(k.cx), float(k.cy), int(k.width), int(k.height))
+        h.update(f"|intrinsics:{vals!r}|".encode())
+    if "pose" in fields:
+        _array(h, "pose", np.asarray(frame.pose, np.float64))
+    if "index" in fields:
+        h.update(f"|index:{int(frame.index)}|".encode())
     return h.hexdigest()
 
 
@@ -134,6 +180,7 @@ class CachedProvider:
         self.enabled = enabled
         self.hits = 0
         self.misses = 0
+        self.frame_inputs = frame_inputs(provider)
         key = provider.cache_key()
         # The key becomes a folder name: keep it readable but filesystem-safe.
         safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in key)[:80]
@@ -155,12 +202,16 @@ class CachedProvider:
         tile borders)."""
         return bool(self.provider.batch_dependent)
 
+    def digest(self, frame: Frame) -> str:
+        """The frame's content hash over the fields the provider reads."""
+        return frame_digest(frame, self.frame_inputs)
+
     def entry_path(self, frame: Frame, batch: Sequence[Frame] | None = None) -> Path:
         """Where the frame's label image is cached. For a batch-dependent provider the
         entry also names the batch the frame was computed in (``[frame]`` when None), so
         a cache hit always returns what a fresh run of the same frame selection would."""
-        d = frame_digest(frame)
-        mates = [frame_digest(f) for f in batch] if batch is not None else [d]
+        d = self.digest(frame)
+        mates = [self.digest(f) for f in batch] if batch is not None else [d]
         return self._path(d, mates)
 
     def _path(self, digest: str, mates: Sequence[str]) -> Path:
@@ -227,7 +278,7 @@ class CachedProvider:
 
     def _chunk(self, chunk: list[Frame]) -> list[np.ndarray]:
         """One encoder batch of a batch-dependent provider: all hits, or computed whole."""
-        digests = [frame_digest(f) for f in chunk]  # hashed once, not once per batch-mate
+        digests = [self.digest(f) for f in chunk]  # hashed once, not once per batch-mate
         paths = [self._path(d, digests) for d in digests]
         got = [self._load(f, p) for f, p in zip(chunk, paths, strict=True)]
         if all(g is not None for g in got):

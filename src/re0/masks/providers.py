@@ -225,6 +225,9 @@ class ClassicalConfig:
 class ClassicalProvider(ProviderBase):
     """A weight-free segmenter so any scan can be run without a model."""
 
+    #: What the masks depend on (the mask cache's frame key): colour and depth in metres.
+    frame_inputs = ("color", "depth")
+
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         self.config = config or ClassicalConfig()
         self.name = "classical"

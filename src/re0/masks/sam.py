@@ -209,6 +209,8 @@ class SamProvider:
     """
 
     name = "sam"
+    #: The mask cache's frame key: the colour only (depth never reaches the model).
+    frame_inputs = ("color",)
 
     def __init__(self, config: SamConfig | None = None) -> None:
         from re0.models import MODELS, cpu_session, file_digest, model_path, sha256_file

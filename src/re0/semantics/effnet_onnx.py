@@ -200,8 +200,11 @@ def file_digest(path: Path) -> str:
 
 def cached_graph_path(weights: Path, cache_dir: Path) -> Path:
     """Where the graph built from ``weights`` is kept: keyed by their content hash (a
-    file replaced by one of the same size gets its own entry) and the builder's version."""
-    digest = file_digest(weights)[:16]
+    file replaced by one of the same size gets its own entry) and the builder's version.
+    The hash is memoised by path and stat fields, ctime included (:mod:`re0.filehash`)."""
+    from re0.filehash import file_sha256
+
+    digest = file_sha256(weights)[:16]
     return cache_dir / f"efficientnet-lite0-{digest}-g{GRAPH_VERSION}.onnx"
 
 

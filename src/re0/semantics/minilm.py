@@ -73,6 +73,11 @@ class MiniLM:
     tokenizer: Any
 
 
+#: The files of a model folder that :func:`load_minilm` reads (the text cache's key
+#: hashes each of them).
+FILES = ("config.json", "model.safetensors", "tokenizer.json")
+
+
 def load_minilm(model_dir: Path, max_tokens: int = 256) -> MiniLM:
     """Read ``config.json``, ``model.safetensors`` and ``tokenizer.json`` of a BERT model
     folder (a sentence-transformers folder's root). Raises OSError / KeyError / ValueError
