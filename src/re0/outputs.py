@@ -73,6 +73,13 @@ def instance_names(labels: np.ndarray, listed: list[dict[str, Any]] | None = Non
     return [names.get(int(v), "") if v > 0 else "" for v in np.asarray(labels).tolist()]
 
 
+def mask_stem(scene_name: str) -> str:
+    """The scene's name as the stem of its ``pred_mask/`` files: the submission's lines
+    are split at whitespace (as the ScanNet script reads them), so a name with spaces
+    gets underscores there; any other character, non-ASCII letters included, stays."""
+    return "_".join(scene_name.split()) or "scene"
+
+
 def mask_file_bytes(mask: np.ndarray) -> bytes:
     """A ScanNet ``pred_mask`` file: one ``0``/``1`` line per point, built without a loop."""
     buf = np.empty((mask.size, 2), dtype=np.uint8)
@@ -196,13 +203,13 @@ def write_segmentation(
         (stage / "pred_mask").mkdir()
         lines = []
         for i in range(k):
-            fname = f"{scene_name}_{i + 1:03d}.txt"
+            fname = f"{mask_stem(scene_name)}_{i + 1:03d}.txt"
             _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(point_instance == i + 1))
             lines.append(f"pred_mask/{fname} {int(lab[i])} {float(scores[i]):.6f}\n")
         sizes = np.bincount(point_instance, minlength=k + 1)
         masks = union_masks(point_instance, pairs)
         for m, ((a, b), u_score, mask) in enumerate(zip(pairs, u_scores, masks, strict=True)):
-            fname = f"{scene_name}_u{m + 1:03d}.txt"
+            fname = f"{mask_stem(scene_name)}_u{m + 1:03d}.txt"
             _write_bytes(stage / "pred_mask" / fname, mask_file_bytes(mask))
             u_lab = lab[(a if sizes[a] >= sizes[b] else b) - 1]
             lines.append(f"pred_mask/{fname} {int(u_lab)} {float(u_score):.6f}\n")

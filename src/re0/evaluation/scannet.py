@@ -294,6 +294,9 @@ def read_predictions(
             raise SceneError(
                 f"{file}:{number}: expected '<mask path> <label id> <confidence>', got {line!r}"
             ) from None
+        if not math.isfinite(conf):
+            # The AP sorts by confidence: NaN would order the predictions arbitrarily.
+            raise SceneError(f"{file}:{number}: confidence must be finite, got {parts[2]!r}")
         if os.path.isabs(parts[0]):
             raise SceneError(f"{file}:{number}: mask path must be relative, got {parts[0]!r}")
         entries[(file.parent / parts[0]).resolve()] = (label, conf)

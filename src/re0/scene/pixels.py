@@ -181,9 +181,14 @@ def load_depth(
     try:
         with open_image(path) as im:
             im.load()
+            mode = im.mode
             arr = np.asarray(im)
     except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
         raise SceneError(f"{path}: corrupt or unreadable depth image ({err})") from err
+    if mode in ("L", "P", "1", "LA", "PA"):
+        # An 8-bit or palette image holds 256 levels at most: read as depth units it is
+        # a wrong scene, not a coarse one (a depth map saved for viewing, a mask).
+        raise SceneError(f"{path}: depth must be a 16-bit single-channel PNG, got {mode!r} (8-bit)")
     if arr.ndim != 2 or arr.dtype.kind not in "ui":
         raise SceneError(f"{path}: depth must be a single-channel integer PNG, got {arr.dtype}")
     return depth_to_metres(arr, path, depth_size, size, scale, max_depth, invalid)

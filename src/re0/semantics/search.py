@@ -70,6 +70,8 @@ def rank_instances(seg: Result, text: str, embedder: Any, top: int = 10) -> list
     """The ``top`` instances most similar to ``text`` (all for ``top <= 0``)."""
     from re0.semantics.labels import query
 
+    if not text.strip():
+        raise SceneError('query: the text is empty (say what to look for, e.g. "chair")')
     feats = seg.arrays["features"]
     if feats.shape[1] != embedder.dim:
         raise SceneError(
