@@ -36,7 +36,7 @@ from re0.lift.merge import (
 )
 from re0.lift.planes import detach_from_planes
 from re0.lift.projection import project
-from re0.lift.registration import RegistrationConfig, refine_pose
+from re0.lift.registration import RegistrationConfig, refine_pose, start_pose
 from re0.lift.superpoints import (
     SuperpointConfig,
     cached_fused_segments,
@@ -187,7 +187,7 @@ def scene_superpoints(
             load, refined = poses.loader(scene.load_frame), poses.key
         fused = cached_fused_segments(
             points, scene.colors, list(scene.frame_ids), load, config,
-            poses=scene.poses, refined=refined, read_frame=scene.load_frame,
+            poses=scene.poses, refined=refined,
         )  # fmt: skip
         if fused is not None:
             return fused, "tsdf segments"
@@ -300,7 +300,8 @@ def _registration(
 
     def register(frame: Frame) -> np.ndarray:
         t1 = time.perf_counter()
-        pose = refine_pose(frame.pose, frame.depth, frame.intrinsics, tree, cloud, config)
+        start = start_pose(frame.pose, config)  # the scan-wide correction, if any
+        pose = refine_pose(start, frame.depth, frame.intrinsics, tree, cloud, config)
         # On the hygiene thread, beside the main one: this is its own cost, not a wait.
         seconds["register"] += time.perf_counter() - t1
         return pose

@@ -20,7 +20,7 @@ import numpy as np
 
 from re0 import __version__
 from re0.config import RunConfig
-from re0.lift.registration import check_poses
+from re0.lift.registration import check_poses, pose_change
 from re0.outputs import Result, Summary, instance_names, prepare_out_dir, read_result
 from re0.scene.types import Scene
 
@@ -39,10 +39,12 @@ def load_embedder(spec: str, quiet: bool = False) -> Any:
 
 
 def pose_check(scene: Scene, cfg: RunConfig) -> tuple[dict[str, Any] | None, dict[str, float]]:
-    """Before the 3D stages (``refine_poses`` "auto", method re0): align a few frames to
-    the cloud (:func:`re0.lift.registration.check_poses`) and switch the per-frame
-    refinement on in ``cfg`` when the poses look off. Returns the ``pose_offset`` entry of
-    the summary (None when not checked) and its seconds."""
+    """Before the 3D stages (``refine_poses`` "auto", method re0): check a few frames
+    against the cloud (:func:`re0.lift.registration.check_poses`) and switch the per-frame
+    refinement on in ``cfg`` when the poses look off, starting it from the scan-wide
+    offset the check found, if any (``cfg.registration.correction``); warn when the frames
+    cannot be registered at all (the poses are then kept). Returns the ``pose_offset``
+    entry of the summary (None when not checked) and its seconds."""
     reg = cfg.registration
     if cfg.refine_poses != "auto" or cfg.method != "re0":
         return None, {}
@@ -51,17 +53,49 @@ def pose_check(scene: Scene, cfg: RunConfig) -> tuple[dict[str, Any] | None, dic
     seconds = {"pose_check": time.perf_counter() - t0}
     if found is None:
         return None, seconds
-    deg, metres, n = found
-    off = deg > reg.warn_rotation or metres > reg.warn_translation
+    deg, metres, n = found.degrees, found.metres, found.frames
+    entry: dict[str, Any] = {
+        "degrees": deg,
+        "metres": metres,
+        "frames": n,
+        "inliers_before": found.inliers_before,
+        "inliers_after": found.inliers_after,
+        "registered": found.registered,
+        "scan_offset": None,
+        "refined": False,
+    }
+    if not found.registered:
+        warnings.warn(
+            f"{scene.name}: the depth frames cannot be registered to the point cloud: "
+            f"{found.inliers_after:.0%} of their depth points lie within "
+            f"{reg.inlier_distance * 100:g} cm of it at best (as given "
+            f"{found.inliers_before:.0%}; offsets searched up to "
+            f"{reg.search_translation:g} m and {reg.search_yaw:g} degrees about z): "
+            "keeping the poses as given",
+            stacklevel=1,
+        )
+        return entry, seconds
+    how = f"median over {n} frames aligned by ICP"
+    if found.correction is not None:
+        reg.correction = tuple(float(v) for v in found.correction.ravel())
+        turn, shift = pose_change(found.correction, np.eye(4))
+        entry["scan_offset"] = {"degrees": turn, "metres": shift, "matrix": list(reg.correction)}
+        how = (
+            f"a scan-wide offset of {turn:.1f} degrees / {shift * 100:.1f} cm found, depth "
+            f"points within {reg.inlier_distance * 100:g} cm of the cloud "
+            f"{found.inliers_before:.0%} -> {found.inliers_after:.0%}"
+        )
+    off = found.correction is not None or deg > reg.warn_rotation or metres > reg.warn_translation
     if off:
         reg.enabled = True
+        entry["refined"] = True
         warnings.warn(
             f"{scene.name}: the depth frames sit {deg:.2f} degrees / {metres * 100:.1f} cm "
-            f"off the point cloud (median over {n} frames aligned by ICP): refining every "
+            f"off the point cloud ({how}): refining every "
             "frame's pose before lifting (--no-refine-poses keeps them)",
             stacklevel=1,
         )
-    return {"degrees": deg, "metres": metres, "frames": n, "refined": off}, seconds
+    return entry, seconds
 
 
 def _semantics(
