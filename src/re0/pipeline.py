@@ -187,7 +187,7 @@ def scene_superpoints(
             load, refined = poses.loader(scene.load_frame), poses.key
         fused = cached_fused_segments(
             points, scene.colors, list(scene.frame_ids), load, config,
-            poses=scene.poses, refined=refined,
+            poses=scene.poses, refined=refined, read_frame=scene.load_frame,
         )  # fmt: skip
         if fused is not None:
             return fused, "tsdf segments"
