@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from re0.checks import RangeError
 from re0.lift.align import AlignConfig
 from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
@@ -216,6 +217,8 @@ def _build(cls: type, data: Any, prefix: str, strict: bool) -> Any:
             kwargs[name] = _coerce(value, typ, key)
     try:
         return cls(**kwargs)
+    except RangeError as err:  # a field outside its range: name its whole key
+        raise SceneError(f"config {prefix}{err}") from err
     except (ValueError, TypeError) as err:  # a config's own checks (__post_init__)
         raise SceneError(f"config {prefix.rstrip('.') or 'root'}: {err}") from err
 

@@ -125,6 +125,54 @@ def prepare_out_dir(out: Path) -> Path:
     return out
 
 
+def probe_out_dir(out: Path) -> Path:
+    """The one-line errors of :func:`prepare_out_dir` (a file in the way, no permission)
+    without creating anything: the probe file goes into ``out`` when it exists, else into
+    its nearest existing parent (where ``out`` will be created), and is removed at once."""
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"{out}: output path exists and is not a folder")
+    base = out
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        raise SceneError(f"{out}: cannot create the output folder ({base} is not a folder)")
+    try:
+        with tempfile.NamedTemporaryFile(dir=base, prefix=".re0-probe-"):
+            pass
+    except PermissionError as err:
+        raise SceneError(f"{out}: no permission to write here") from err
+    except OSError as err:
+        raise SceneError(f"{out}: cannot write ({err.strerror})") from err
+    return out
+
+
+def check_out_dir(out: Path, scene_name: str | None, scene_root: Path | str | None) -> None:
+    """Refuse an output folder that must not take the outputs of ``scene_name``: the scan
+    folder itself or a folder inside it (outputs would mix with the scan's files), or one
+    that holds the outputs of another scene (its ``summary.json`` names another scene:
+    ``re0 segment`` replaces its own outputs, never another scene's; skipped while the
+    name is not known, None)."""
+    if scene_root is not None:
+        root = Path(scene_root).resolve()
+        if root.is_file():  # a manifest: its folder holds the scan's files
+            root = root.parent
+        here = out.resolve()
+        if here == root or root in here.parents:
+            where = "is the scan folder" if here == root else f"is inside the scan folder {root}"
+            raise SceneError(f"--out {out} {where}: choose an output folder outside the scan")
+    summary = out / "summary.json"
+    if scene_name is not None and summary.is_file():
+        try:
+            other = json.loads(summary.read_text()).get("scene")
+        except (OSError, ValueError, UnicodeDecodeError, AttributeError):
+            other = None  # not a re0 summary: nothing to keep apart
+        if isinstance(other, str) and other != scene_name:
+            raise SceneError(
+                f"{out}: holds the outputs of another scene ({other!r}, summary.json); "
+                f"use another --out folder for {scene_name!r}"
+            )
+
+
 def write_segmentation(
     out: Path,
     scene_name: str,

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.lift.filter import instance_groups
 from re0.lift.merge import FrameObservation
 from re0.lift.projection import ProjectionConfig, project
@@ -31,20 +32,25 @@ class ViewsConfig:
     frames: int = 6
     """Frames on the camera-view sheet ``<scene>_views.jpg`` (photo | instances, the
     instance numbers written on them), spread evenly over the frames the segmentation
-    used. 0 = no sheet."""
+    used. 0 = no sheet. Range: >= 0."""
 
     columns: int = 2
-    """Photo | instances pairs per row of the sheet."""
+    """Photo | instances pairs per row of the sheet. Range: >= 1."""
 
     fill_px: int = 6
     """Pixels with depth but no projected point take the instance of the nearest pixel
     that has one, up to this many pixels away and where the two pixels' depths agree
     (within 4 cm + 4 %): a cloud (fused at about 1.5 cm, or a mesh's vertices) is sparser
-    than the pixels of a close surface, which would otherwise read as dots."""
+    than the pixels of a close surface, which would otherwise read as dots. Range: >= 0."""
 
     mark_frac: float = 0.01
     """Instances covering at least this share of a frame get their number and name
-    written on them (the numbers of ``re0 query`` and the top-down view)."""
+    written on them (the numbers of ``re0 query`` and the top-down view). Range: in [0, 1]."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self, {"frames": ">= 0", "columns": ">= 1", "fill_px": ">= 0", "mark_frac": "in [0, 1]"}
+        )
 
 
 def instance_colors(n: int, seed: int = 0) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 from re0 import __version__
 from re0.config import RunConfig
 from re0.lift.registration import check_poses, pose_change
-from re0.outputs import Result, Summary, instance_names, prepare_out_dir, read_result
+from re0.outputs import Result, Summary, check_out_dir, instance_names, probe_out_dir, read_result
 from re0.scene.types import Scene
 
 
@@ -142,7 +142,9 @@ def segment_scene(
     ----------
     scene : Scene or path
     out : path
-        Output folder (created; an earlier run's outputs there are replaced whole).
+        Output folder (created when the outputs are written; an earlier run's outputs of
+        the same scene there are replaced whole). Refused: the scan folder or a folder
+        inside it, and a folder holding another scene's outputs.
     config : RunConfig, optional
         Default ``RunConfig()`` (method re0, default masks, packaged embedder).
     quiet : bool
@@ -171,14 +173,18 @@ def segment_scene(
     from re0.pipeline import segment
     from re0.semantics.labels import make_vocab
 
-    given = config or RunConfig()
+    # Checked again: fields set on a built config (cfg.merge.k_mask = 2) skip the checks.
+    given = RunConfig.from_dict(config.to_dict()) if config is not None else RunConfig()
     cfg = copy.deepcopy(given)  # the pose check switches the refinement on in the copy
     if cfg.refine_poses == "on":
         cfg.registration.enabled = True
     cfg.superpoints.cache = cfg.superpoints.cache and cfg.cache
     spec = cfg.masks or default_masks()
     provider_spec(spec)  # an unknown provider fails before any work
-    out = prepare_out_dir(Path(out))
+    # OUT is only probed here (created by write_segmentation): an input error leaves none.
+    out = probe_out_dir(Path(out))
+    if not isinstance(scene, Scene):
+        check_out_dir(out, None, scene)  # --out inside the scan: before reading it
     vocab = make_vocab(cfg.vocab)  # before any work: a bad file fails at once
     t0 = time.perf_counter()
     embedder = load_embedder(cfg.embedder, quiet)
@@ -190,6 +196,7 @@ def segment_scene(
     if cfg.masks is None and not quiet:
         print(f"re0: masks: {spec} (choose with --masks)", file=sys.stderr)
     provider = make_provider(spec, scene, cfg, cache=cfg.cache)
+    check_out_dir(out, scene.name, scene.root)  # the scan, or another scene's outputs
     pose_offset, check_s = pose_check(scene, cfg)
     result = segment(scene, provider, cfg, progress=False if quiet else None)
     if isinstance(provider, CachedProvider):

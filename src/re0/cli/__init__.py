@@ -10,7 +10,9 @@ for other viewers) and :mod:`re0.cli.tools` (the rest); their run options in
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import warnings
 from typing import Any
 
@@ -39,8 +41,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as a KeyboardInterrupt so that it unwinds as Ctrl-C does."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    """SIGTERM as Ctrl-C: the ``finally`` blocks run (a staging folder is removed)."""
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     warnings.showwarning = _warn_one_line
+    if threading.current_thread() is threading.main_thread():  # signals: main thread only
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    else:
+        previous = None
     try:
         parser = build_parser()  # plug-ins (entry points) load here: their names in --help
         args = parser.parse_args(argv)  # inside: option parsers raise SceneError too
@@ -48,9 +63,15 @@ def main(argv: list[str] | None = None) -> int:
     except SceneError as err:
         print(f"re0: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
+        if isinstance(err, _Terminated):
+            print("re0: terminated", file=sys.stderr)
+            return 143  # 128 + SIGTERM, as a shell reports it
         print("re0: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -30,25 +30,72 @@ def cmd_models(args: argparse.Namespace) -> int:
     return models_main(["fetch" if args.fetch else "list"])
 
 
-def cmd_synth(args: argparse.Namespace) -> int:
-    from re0.scene.synth import SynthConfig, write_scene
+def _synth_target(out: Path, force: bool) -> None:
+    """Refuse a file, a non-empty folder (unless ``force``) and, even with ``force``, a
+    folder that holds the working directory or is the home or root folder."""
+    from re0.scene.types import SceneError
 
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"{out}: exists and is not a folder")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not force:
+        raise SceneError(
+            f"{out}: folder not empty (re0 synth writes a new scan; --force replaces the "
+            "folder whole)"
+        )
+    here, home = out.resolve(), Path.home().resolve()
+    if (
+        here in (Path(here.anchor), home)
+        or here == Path.cwd().resolve()
+        or (here in Path.cwd().resolve().parents)
+    ):
+        raise SceneError(f"{out}: --force will not replace this folder (it holds {Path.cwd()})")
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from re0.scene.synth import SynthConfig, write_scene
+    from re0.scene.types import SceneError
+
+    if args.frames < 1:
+        raise SceneError(f"--frames {args.frames}: at least 1")
+    if args.depth_noise is not None and not args.depth_noise >= 0:
+        raise SceneError(f"--depth-noise {args.depth_noise}: must be >= 0")
+    if args.holes is not None and not 0 <= args.holes < 1:
+        raise SceneError(f"--holes {args.holes}: must be in [0, 1)")
+    target: Path = args.out
+    _synth_target(target, args.force)
     cfg = SynthConfig(seed=args.seed, frames=args.frames)
     if args.depth_noise is not None:
         cfg.depth_noise = args.depth_noise
     if args.holes is not None:
         cfg.hole_fraction = args.holes
     t0 = time.perf_counter()
-    if args.format == "scannet":
-        out = write_scene(args.out, cfg)
-        if args.no_cloud:
-            (out / f"{out.name}_vh_clean_2.ply").unlink()
-            shutil.rmtree(out / "gt")  # it refers to the points of the removed cloud
-    else:
-        from re0.scene.layouts import write_layout
-        from re0.scene.synth import generate
+    # Written beside OUT under OUT's name (the scene name), then renamed into place: an
+    # interrupted run leaves no half scan, and --force replaces the old folder whole.
+    target.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.re0-synth-", dir=target.parent))
+    try:
+        if args.format == "scannet":
+            out = write_scene(stage / target.name, cfg)
+            if args.no_cloud:
+                (out / f"{out.name}_vh_clean_2.ply").unlink()
+                shutil.rmtree(out / "gt")  # it refers to the points of the removed cloud
+        else:
+            from re0.scene.layouts import write_layout
+            from re0.scene.synth import generate
 
-        out = write_layout(args.out, generate(cfg), args.format, cloud=not args.no_cloud)
+            out = write_layout(
+                stage / target.name, generate(cfg), args.format, cloud=not args.no_cloud
+            )
+        if target.exists():  # empty, or replaced whole with --force
+            target.rename(stage / ".old")
+        out.rename(target)
+        out = target
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     gt = "no ground truth (mesh-free)" if args.no_cloud else f"ground truth in {out / 'gt'}"
     print(
         f"synthetic scene {out.name} ({cfg.frames} frames, {args.format} layout) written to "
@@ -169,6 +216,11 @@ def add_parsers(sub: Any) -> None:
         "--no-cloud",
         action="store_true",
         help="leave the point cloud (and ground truth) out: a mesh-free scan",
+    )
+    s.add_argument(
+        "--force",
+        action="store_true",
+        help="replace OUT whole when it is a non-empty folder (without it, refused)",
     )
     s.set_defaults(func=cmd_synth)
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from re0.arrays import unique_inverse, unique_inverse_counts
+from re0.checks import check_ranges
 
 
 @dataclass
@@ -20,31 +21,43 @@ class AlignConfig:
     k_align: float = 0.5
     """A mask adopts the most frequent running label among its points when that label
     covers more than this share of the mask's points (the paper leaves it unnamed;
-    its code uses 0.5). Otherwise the mask becomes a new instance."""
+    its code uses 0.5). Otherwise the mask becomes a new instance. Range: in [0, 1]."""
 
     min_labelled: float = 0.2
     """re0: the majority is taken over the mask's *labelled* points only, provided they
     are at least this share of the mask, so a surface seen with more new area than old
     (a floor from a new viewpoint) extends its instance instead of starting a fragment.
-    Negative = Alg. 1 as written: unlabelled points count in the denominator."""
+    Negative = Alg. 1 as written: unlabelled points count in the denominator. Range: <= 1."""
 
     k_cover: float = 0.0
     """re0: a mask adopts a label only when it also holds at least this share of that
     label's points seen on masks in this frame (an IoU-like, two-sided test). A mask
     holding a small part of a large label is a separate object that an earlier,
     under-segmented mask joined to it: it starts a new instance. 0 = off (the paper, and
-    re0: it lost AP50 on noisy masks, docs/quality.md)."""
+    re0: it lost AP50 on noisy masks, docs/quality.md). Range: in [0, 1]."""
 
     passes: int = 1
     """Alignment passes over the frames; passes after the first reuse the stored sparse
     projections and start from the previous pass's labels. On noisy oracle masks it helped
-    some noise draws and hurt others (docs/quality.md), so the default is 1, as the paper."""
+    some noise draws and hurt others (docs/quality.md), so the default is 1, as the paper.
+    Range: >= 1."""
 
     exclusive: bool = True
     """One label per frame: when several masks of a frame would adopt the same label,
     only the one holding most of its points does; the others start new instances. Masks
     of one frame are distinct objects, so a label two of them claim is an earlier
     under-segmentation that Alg. 1 alone would never undo (re0; the paper: False)."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "k_align": "in [0, 1]",
+                "min_labelled": "<= 1",
+                "k_cover": "in [0, 1]",
+                "passes": ">= 1",
+            },
+        )
 
 
 def align(

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from re0.arrays import PointGrid, near_cells, point_grid, stable_order, unique_inverse
+from re0.checks import check_ranges
 
 
 @dataclass
@@ -14,18 +15,18 @@ class FilterConfig:
     """Which instances survive."""
 
     min_points: int = 50
-    """Drop instances with fewer points (the evaluation ignores those under 100)."""
+    """Drop instances with fewer points (the evaluation ignores those under 100). Range: >= 0."""
 
     fill_radius: float = 0.05
     """re0: points no frame labelled (eroded mask borders, thin parts, dropped masks)
     take the label of the nearest labelled point within this many metres. 0 = off (the
-    paper leaves them unassigned)."""
+    paper leaves them unassigned). Range: >= 0."""
 
     size_scale: float = 2000.0
     """re0: the instance score is multiplied by ``1 - exp(-points / size_scale)``, so
     fragments (a few hundred points) rank below whole objects in the AP's ordering
     (about 0.63 at this many points, 0.14 at 300). Points, so it depends on the cloud's
-    density (ScanNet meshes: about 1 cm). 0 = off (the paper's score)."""
+    density (ScanNet meshes: about 1 cm). 0 = off (the paper's score). Range: >= 0."""
 
     visibility_weight: bool = True
     """re0: the instance score is also multiplied by its visibility: the share of its
@@ -35,6 +36,9 @@ class FilterConfig:
     under something, or an instance whose points straggle far, shows little of itself at
     a time. Chosen with ``UnionConfig.neighbour_penalty``, and it held up on rooms never
     used for tuning (docs/quality.md, "Scores"). ``False``: the paper's score."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"min_points": ">= 0", "fill_radius": ">= 0", "size_scale": ">= 0"})
 
 
 def filter_small(labels: np.ndarray, min_points: int) -> np.ndarray:

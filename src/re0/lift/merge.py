@@ -23,6 +23,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from re0.arrays import unique_counts, unique_inverse
+from re0.checks import check_ranges
 
 
 @dataclass
@@ -31,29 +32,29 @@ class MergeConfig:
 
     k_proj: float = 0.4
     """An instance is valid on a frame when more than this share of its points is
-    visible there (Eq. 3, paper: 0.4)."""
+    visible there (Eq. 3, paper: 0.4). Range: in [0, 1]."""
 
     k_mask: float = 0.6
     """...and clean when more than this share of its visible points lie on one mask
-    (Eq. 4-5, paper: 0.6)."""
+    (Eq. 4-5, paper: 0.6). Range: in [0, 1]."""
 
     min_support_ratio: float = 0.5
     """Merge two instances only when the frames showing them on one mask (both valid and
     clean) are more than this share of those frames plus the frames showing them apart
-    (see ``k_seen``). 0 = any single frame is enough (the paper)."""
+    (see ``k_seen``). 0 = any single frame is enough (the paper). Range: >= 0."""
 
     min_support: int = 1
-    """...and at least this many such frames."""
+    """...and at least this many such frames. Range: >= 0."""
 
     k_seen: float = 0.1
     """With view consensus, an instance counts as seen on a frame when more than this
     share of its points is visible there (or ``min_seen_points``); seen and clean on
-    one mask is evidence for a merge, seen on different masks evidence against."""
+    one mask is evidence for a merge, seen on different masks evidence against. Range: in [0, 1]."""
 
     min_seen_points: int = 200
     """...or when at least this many of its points are visible: two large fragments of
     a floor are rarely both 10 % visible in one frame, yet 200 points on one mask in
-    both is plenty of evidence."""
+    both is plenty of evidence. Range: >= 0."""
 
     mutual_best: bool = True
     """Merge per iteration only pairs that are each other's best partner, then recount:
@@ -61,10 +62,24 @@ class MergeConfig:
     closure over many weak pairwise links (re0; the paper merges every qualifying pair)."""
 
     max_iters: int = 200
-    """Iterations of merge-and-recount; stops earlier when nothing merges."""
+    """Iterations of merge-and-recount; stops earlier when nothing merges. Range: >= 0."""
 
     enabled: bool = True
     """Switch the merge module off (for ablations)."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "k_proj": "in [0, 1]",
+                "k_mask": "in [0, 1]",
+                "min_support_ratio": ">= 0",
+                "min_support": ">= 0",
+                "k_seen": "in [0, 1]",
+                "min_seen_points": ">= 0",
+                "max_iters": ">= 0",
+            },
+        )
 
 
 @dataclass

@@ -21,6 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from re0.arrays import col_mean
+from re0.checks import check_ranges
 from re0.lift.filter import instance_groups
 
 
@@ -32,35 +33,53 @@ class PlaneConfig:
     """Cut off what stands out of planar instances (re0; the paper has no such step)."""
 
     min_points: int = 2000
-    """Instances with fewer points are left alone (too small to be a structural plane)."""
+    """Instances with fewer points are left alone (too small to be a structural plane).
+    Range: >= 0."""
 
     inlier_dist: float = 0.03
-    """A point within this distance (m) of the plane is an inlier."""
+    """A point within this distance (m) of the plane is an inlier. Range: > 0."""
 
     min_inlier_frac: float = 0.6
-    """The instance counts as planar when at least this share of it is inliers."""
+    """The instance counts as planar when at least this share of it is inliers. Range: in [0, 1]."""
 
     min_extent: float = 0.8
     """...and its inliers span at least this much (m, 5-95 % range) along both in-plane
-    axes: floors, walls and table tops, not a chair back or a box side."""
+    axes: floors, walls and table tops, not a chair back or a box side. Range: >= 0."""
 
     detach_dist: float = 0.06
-    """Points farther than this (m) from the plane on the cameras' side are cut off."""
+    """Points farther than this (m) from the plane on the cameras' side are cut off. Range: > 0."""
 
     link_radius: float = 0.04
-    """Cut-off points closer than this (m) belong to one piece."""
+    """Cut-off points closer than this (m) belong to one piece. Range: > 0."""
 
     min_component: int = 300
-    """Pieces with fewer points become unassigned instead of instances."""
+    """Pieces with fewer points become unassigned instead of instances. Range: >= 0."""
 
     ransac_iters: int = 64
-    """Plane hypotheses per instance (three random points each)."""
+    """Plane hypotheses per instance (three random points each). Range: >= 1."""
 
     sample: int = 4000
-    """Points an instance is subsampled to for scoring the hypotheses."""
+    """Points an instance is subsampled to for scoring the hypotheses. Range: >= 1."""
 
     seed: int = 0
-    """RNG seed of the hypotheses (results are deterministic)."""
+    """RNG seed of the hypotheses (results are deterministic). Range: >= 0."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "min_points": ">= 0",
+                "inlier_dist": "> 0",
+                "min_inlier_frac": "in [0, 1]",
+                "min_extent": ">= 0",
+                "detach_dist": "> 0",
+                "link_radius": "> 0",
+                "min_component": ">= 0",
+                "ransac_iters": ">= 1",
+                "sample": ">= 1",
+                "seed": ">= 0",
+            },
+        )
 
 
 def fit_plane(

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.scene.types import Intrinsics
 
 
@@ -17,11 +18,15 @@ class ProjectionConfig:
     """Which projected points count as seen by a frame."""
 
     depth_tol: float = 0.10
-    """Absolute depth tolerance |z - D(u, v)| in metres (paper's code: 0.1 m)."""
+    """Absolute depth tolerance |z - D(u, v)| in metres (paper's code: 0.1 m). Range: > 0."""
 
     depth_rel_tol: float = 0.0
     """Extra tolerance proportional to the measured depth (e.g. 0.02 = 2 %), for sensors
-    whose noise grows with range. The test is ``|z - d| < depth_tol + depth_rel_tol * d``."""
+    whose noise grows with range. The test is ``|z - d| < depth_tol + depth_rel_tol * d``.
+    Range: >= 0."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"depth_tol": "> 0", "depth_rel_tol": ">= 0"})
 
 
 @dataclass

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.masks.hygiene import depth_normals
 from re0.scene.types import Frame, Intrinsics, Scene
 
@@ -39,34 +40,35 @@ class RegistrationConfig:
 
     stride: int = 8
     """Depth pixels sampled every ``stride`` rows and columns (8: 1,200 of 240 x 320; 4
-    and 6 measured no better on scene0470_00 and synthetic seed 3)."""
+    and 6 measured no better on scene0470_00 and synthetic seed 3). Range: >= 1."""
 
     iterations: int = 6
-    """ICP iterations at most (each: nearest cloud point per sample, one 6 x 6 solve)."""
+    """ICP iterations at most (each: nearest cloud point per sample, one 6 x 6 solve).
+    Range: >= 0."""
 
     coarse_iterations: int = 3
     """The first iterations match within ``max_distance``, the rest within
-    ``fine_distance`` (wide enough to catch the error, then tight against outliers)."""
+    ``fine_distance`` (wide enough to catch the error, then tight against outliers). Range: >= 0."""
 
     max_distance: float = 0.10
-    """Metres: match radius of the coarse iterations."""
+    """Metres: match radius of the coarse iterations. Range: > 0."""
 
     fine_distance: float = 0.05
-    """Metres: match radius of the later iterations."""
+    """Metres: match radius of the later iterations. Range: > 0."""
 
     huber: float = 0.01
     """Metres: residuals beyond this are down-weighted (Huber), so a moved chair or a
-    mesh hole does not pull the pose."""
+    mesh hole does not pull the pose. Range: > 0."""
 
     min_matches: int = 200
-    """Fewer matched samples than this: the pose is left as it is."""
+    """Fewer matched samples than this: the pose is left as it is. Range: >= 0."""
 
     max_rotation: float = 5.0
     """Degrees: a correction larger than this (or than ``max_translation``) is taken as
-    a failed alignment (a frame looking at a wall slides along it) and dropped."""
+    a failed alignment (a frame looking at a wall slides along it) and dropped. Range: > 0."""
 
     max_translation: float = 0.2
-    """Metres; see ``max_rotation``."""
+    """Metres; see ``max_rotation``. Range: > 0."""
 
     check_frames: int = 4
     """Before the 3D stages, ``re0 segment`` aligns this many frames (spread over the
@@ -74,14 +76,14 @@ class RegistrationConfig:
     gets the median correction (``pose_offset``), and above ``warn_rotation`` or
     ``warn_translation`` the refinement is switched on for every frame, with a warning
     (scene0378_00's real poses read 0.20 degrees / 0.8 cm: left as they are). 0 = no
-    check."""
+    check. Range: >= 0."""
 
     warn_rotation: float = 0.5
     """Degrees: a median correction above this says the poses are off, and switches the
-    refinement on (from about this error on, poses cost AP; docs/quality.md)."""
+    refinement on (from about this error on, poses cost AP; docs/quality.md). Range: >= 0."""
 
     warn_translation: float = 0.015
-    """Metres; see ``warn_rotation``."""
+    """Metres; see ``warn_rotation``. Range: >= 0."""
 
     inlier_distance: float = 0.03
     """Metres: the pose check counts a depth sample as agreeing with the cloud when its
@@ -117,7 +119,33 @@ class RegistrationConfig:
     """A scan-wide correction, 16 values (a 4 x 4 world-frame rigid motion, row by row),
     applied on the left of every frame's pose before its refinement (:func:`start_pose`);
     () = none. The pose check sets it (in the run's copy of the config) when it finds a
-    common offset."""
+    common offset. Range: finite."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "stride": ">= 1",
+                "iterations": ">= 0",
+                "coarse_iterations": ">= 0",
+                "max_distance": "> 0",
+                "fine_distance": "> 0",
+                "huber": "> 0",
+                "min_matches": ">= 0",
+                "max_rotation": "> 0",
+                "max_translation": "> 0",
+                "check_frames": ">= 0",
+                "warn_rotation": ">= 0",
+                "warn_translation": ">= 0",
+                "inlier_distance": "> 0",
+                "min_inliers": "in [0, 1]",
+                "search_yaw": "in [0, 180]",
+                "search_yaw_step": "> 0",
+                "search_translation": ">= 0",
+                "search_voxel": "> 0",
+                "correction": "finite",
+            },
+        )
 
 
 def start_pose(pose: np.ndarray, config: RegistrationConfig) -> np.ndarray:

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from re0.cachefiles import load_npy, save_npy
+from re0.checks import check_ranges
 from re0.lift.merge import group_max
 from re0.scene.types import Frame
 
@@ -45,25 +46,25 @@ class SuperpointConfig:
     """Smooth the final labels after small instances are dropped and holes filled."""
 
     k: int = 10
-    """Neighbours per point in the graph (and for the normal estimate)."""
+    """Neighbours per point in the graph (and for the normal estimate). Range: >= 1."""
 
     max_distance: float = 0.05
     """Metres: neighbours further apart are not joined (so separate objects that merely
-    come close are never one patch)."""
+    come close are never one patch). Range: > 0."""
 
     max_normal_angle: float = 20.0
     """Degrees: neighbours whose normals differ more are not joined (object borders are
-    creases). Normals are unsigned, from the local covariance."""
+    creases). Normals are unsigned, from the local covariance. Range: >= 0."""
 
     max_curvature: float = 0.02
     """Surface variation (smallest covariance eigenvalue over their sum, 0 = flat, 1/3 =
     isotropic) above which a point joins no edge. PCA normals turn gradually across a
     crease, so without this a chain of small normal steps would join a table top to its
-    legs and the floor; crease points stay single and keep their own labels."""
+    legs and the floor; crease points stay single and keep their own labels. Range: >= 0."""
 
     max_color_diff: float = 0.05
     """RGB distance in [0, 1] units (Euclidean over the three channels): neighbours whose
-    colours differ more are not joined (a picture on a wall, a rug on the floor)."""
+    colours differ more are not joined (a picture on a wall, a rug on the floor). Range: >= 0."""
 
     min_flat_frac: float = 0.1
     """Build the graph only when at least this share of the cloud passes the flatness
@@ -72,23 +73,25 @@ class SuperpointConfig:
     frames, registration error leaves surfaces centimetres thick and few points pass
     (2.5 % on scene0378_00, against 66 % on scene0470_00's mesh and 84-87 % on the
     synthetic rooms): the graph would join almost nothing, and cost 2.3 s there. 0 always
-    builds. Such a cloud gets ``fused_segments`` instead, when its scan has frames."""
+    builds. Such a cloud gets ``fused_segments`` instead, when its scan has frames.
+    Range: in [0, 1]."""
 
     flat_sample: int = 20000
-    """Points (a fixed random sample) on which ``min_flat_frac`` is estimated."""
+    """Points (a fixed random sample) on which ``min_flat_frac`` is estimated. Range: >= 1."""
 
     keep_votes: int = 0
     """Points whose label won at least this many votes (frames that showed them on one
     consistent mask) keep it: smoothing then only decides for thinly observed points.
-    0 = every point of a clear superpoint takes its majority."""
+    0 = every point of a clear superpoint takes its majority. Range: >= 0."""
 
     min_majority: float = 0.6
     """A superpoint takes a label only when at least this fraction of its labelled points
-    carry it; mixed patches (an under-segmented border) keep their per-point labels."""
+    carry it; mixed patches (an under-segmented border) keep their per-point labels.
+    Range: in [0, 1]."""
 
     min_labelled: float = 0.3
     """Unlabelled points of a superpoint take its label only when at least this fraction
-    of the superpoint is labelled."""
+    of the superpoint is labelled. Range: in [0, 1]."""
 
     use_segs_json: bool = True
     """Use the scene's own ScanNet over-segmentation (``<scene>_vh_clean_2*.segs.json``,
@@ -104,10 +107,11 @@ class SuperpointConfig:
 
     mesh_k: float = 0.01
     """Felzenszwalb's scale for ``mesh_segments`` (ScanNet's ``kThresh``; larger values
-    give larger segments)."""
+    give larger segments). Range: >= 0."""
 
     mesh_min_vertices: int = 20
-    """Mesh segments with fewer vertices join a neighbour (ScanNet's ``segMinVerts``)."""
+    """Mesh segments with fewer vertices join a neighbour (ScanNet's ``segMinVerts``).
+    Range: >= 0."""
 
     fused_segments: bool = True
     """On a cloud too rough for the point graph (it fails ``min_flat_frac``: a cloud
@@ -118,48 +122,78 @@ class SuperpointConfig:
     (cached)."""
 
     fused_voxel: float = 0.02
-    """Metres: the TSDF's cell for ``fused_segments``."""
+    """Metres: the TSDF's cell for ``fused_segments``. Range: > 0."""
 
     fused_truncation: float = 0.06
-    """Metres: the TSDF's truncation distance."""
+    """Metres: the TSDF's truncation distance. Range: > 0."""
 
     fused_band: int = 2
-    """Cells around the cloud's points that are integrated (the rest is never meshed)."""
+    """Cells around the cloud's points that are integrated (the rest is never meshed).
+    Range: >= 0."""
 
     fused_k: float = 0.005
     """Felzenszwalb's scale on the TSDF mesh (``mesh_k`` is ScanNet's 0.01 for its own
     meshes; this one's vertices are noisier, and finer segments lost less on the fused
-    scans)."""
+    scans). Range: >= 0."""
 
     fused_max_frames: int = 24
     """Integrate at most this many of the segmented frames into the TSDF, spread evenly
     over them (0 = all). All frames were no better than 24, which cut the reading and
     integration on the superpoint thread (it shares the two cores with the frames'
-    ``sam`` masks; docs/quality.md, "Mesh-free scans")."""
+    ``sam`` masks; docs/quality.md, "Mesh-free scans"). Range: >= 0."""
 
     fused_max_distance: float = 0.05
-    """Metres: points farther than this from the TSDF mesh stay superpoints of their own."""
+    """Metres: points farther than this from the TSDF mesh stay superpoints of their own.
+    Range: > 0."""
 
     fused_max_color_diff: float = 0.15
     """RGB distance in [0, 1] units: TSDF mesh edges whose ends (each the colour of its
     nearest cloud point) differ more never join two segments, so a blackboard flush with
     its wall stays apart from it (scene0378_00: on normals alone the board's instance took
-    10k points of the wall). inf = normals only, as ScanNet's Segmentator."""
+    10k points of the wall). inf = normals only, as ScanNet's Segmentator. Range: >= 0 or inf."""
 
     fused_max_cells: int = 1 << 25
     """Largest TSDF grid (cells; marching cubes holds it densely, about 6 bytes a cell):
-    a room up to about 8 x 8 x 3 m at 2 cm. A larger scan gets no superpoints."""
+    a room up to about 8 x 8 x 3 m at 2 cm. A larger scan gets no superpoints. Range: >= 1."""
 
     fused_keep_votes: int = 3
     """``keep_votes`` on the TSDF segments: a point whose label won this many votes keeps
     it through the smoothing, which then mostly fills gaps: the TSDF segments are less
     pure than a mesh's, and without it the fused real scan lost AP (docs/quality.md,
-    "Mesh-free scans")."""
+    "Mesh-free scans"). Range: >= 0."""
 
     cache: bool = True
     """Keep each cloud's superpoints on disk (``$RE0_CACHE_DIR/superpoints``, keyed by the
     cloud's bytes and the graph settings), so a rerun of a scene does not rebuild them;
     ``--no-cache`` rebuilds."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "k": ">= 1",
+                "max_distance": "> 0",
+                "max_normal_angle": ">= 0",
+                "max_curvature": ">= 0",
+                "max_color_diff": ">= 0",
+                "min_flat_frac": "in [0, 1]",
+                "flat_sample": ">= 1",
+                "keep_votes": ">= 0",
+                "min_majority": "in [0, 1]",
+                "min_labelled": "in [0, 1]",
+                "mesh_k": ">= 0",
+                "mesh_min_vertices": ">= 0",
+                "fused_voxel": "> 0",
+                "fused_truncation": "> 0",
+                "fused_band": ">= 0",
+                "fused_k": ">= 0",
+                "fused_max_frames": ">= 0",
+                "fused_max_distance": "> 0",
+                "fused_max_color_diff": ">= 0 or inf",
+                "fused_max_cells": ">= 1",
+                "fused_keep_votes": ">= 0",
+            },
+        )
 
 
 # Bump when the graph construction changes, so old cache entries are not reused.

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from re0.arrays import PointGrid, point_grid, unique_counts
+from re0.checks import check_ranges
 from re0.lift.filter import instance_groups
 
 # The mixed-cell test below holds one int64 per grid cell: up to 256 MB for the
@@ -37,25 +38,25 @@ class UnionConfig:
 
     voxel: float = 0.04
     """Contact grid in metres: two instances touch where points of both fall into
-    one cell of this size."""
+    one cell of this size. Range: > 0."""
 
     min_contact: int = 2
     """Touching needs at least this many shared cells (a chair's back meets its seat
     along a few centimetres in SAM's split; a low bar costs little, see
-    ``score_factor``)."""
+    ``score_factor``). Range: >= 0."""
 
     max_extent: float = 2.0
     """Object-sized: the union's length along its principal axis (``sqrt(12 x`` its
     largest variance), exact for a uniform segment) is at most this many metres, so a
     chair's seat and back qualify, a sofa's cushions too, but a chair and the floor or
-    two desks in a row do not."""
+    two desks in a row do not. Range: >= 0."""
 
     score_factor: float = 0.1
     """A union's score is this times the lower of its two instances' scores, so it
-    ranks below the instances it joins (a second guess, never ahead of a first)."""
+    ranks below the instances it joins (a second guess, never ahead of a first). Range: >= 0."""
 
     max_unions: int = 500
-    """At most this many proposals per scene (highest scores kept)."""
+    """At most this many proposals per scene (highest scores kept). Range: >= 0."""
 
     view_weight: bool = True
     """Also scale a union's score by the share of the views showing both instances that
@@ -69,13 +70,27 @@ class UnionConfig:
     highest view weight over the candidate unions it belongs to (how often the views see
     it joined to a neighbour: how likely it is a part of a larger object). Off: beside
     ``neighbour_penalty`` and ``FilterConfig.visibility_weight`` it adds nothing
-    (docs/quality.md, "Scores"). 0 = off."""
+    (docs/quality.md, "Scores"). 0 = off. Range: in [0, 1]."""
 
     neighbour_penalty: float = 0.5
     """Also scale each instance's score by ``(1 + d) ** -neighbour_penalty``, d = the
     number of candidate unions it belongs to (touching, object-sized neighbours): a
     fragment among fragments has many, a whole object few. Chosen together with
-    ``FilterConfig.visibility_weight`` (docs/quality.md, "Scores"). 0 = off."""
+    ``FilterConfig.visibility_weight`` (docs/quality.md, "Scores"). 0 = off. Range: >= 0."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "voxel": "> 0",
+                "min_contact": ">= 0",
+                "max_extent": ">= 0",
+                "score_factor": ">= 0",
+                "max_unions": ">= 0",
+                "part_penalty": "in [0, 1]",
+                "neighbour_penalty": ">= 0",
+            },
+        )
 
     @property
     def needs_pairs(self) -> bool:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from re0.checks import check_ranges
 from re0.scene.types import Intrinsics
 
 
@@ -35,49 +36,70 @@ class HygieneConfig:
 
     depth_jump: float = 0.10
     """Metres: neighbouring pixels whose depths differ by more than this plus
-    ``depth_jump_rel`` x depth are a seam."""
+    ``depth_jump_rel`` x depth are a seam. Range: > 0."""
 
     depth_jump_rel: float = 0.15
-    """Share of the nearer depth added to ``depth_jump`` (depth noise grows with range)."""
+    """Share of the nearer depth added to ``depth_jump`` (depth noise grows with range).
+    Range: >= 0."""
 
     min_piece_frac: float = 0.002
     """Pieces split off a mask that are smaller than this share of the frame are cleared
-    rather than made masks (slivers along the seam)."""
+    rather than made masks (slivers along the seam). Range: in [0, 1]."""
 
     split_corners: bool = True
     """Split masks made of two or more large planes of different orientation (two walls
     at a corner, a wall and the floor), each spanning ``corner_min_extent``."""
 
     corner_min_frac: float = 0.05
-    """Only masks covering at least this share of the frame are examined."""
+    """Only masks covering at least this share of the frame are examined. Range: in [0, 1]."""
 
     crease_angle: float = 40.0
     """Degrees: pixels whose depth normal differs by more than this from the one 3 px
-    to the right or below lie on a crease."""
+    to the right or below lie on a crease. Range: > 0."""
 
     plane_angle: float = 20.0
     """Degrees: a piece is planar when ``plane_share`` of its normals lie within this of
-    its mean normal; pieces within this of each other are one plane."""
+    its mean normal; pieces within this of each other are one plane. Range: > 0."""
 
     plane_share: float = 0.8
-    """See ``plane_angle``."""
+    """See ``plane_angle``. Range: in [0, 1]."""
 
     corner_min_piece_frac: float = 0.02
-    """Planar pieces must cover at least this share of the frame."""
+    """Planar pieces must cover at least this share of the frame. Range: in [0, 1]."""
 
     corner_min_extent: float = 0.8
     """Metres (5-95 % range) a planar piece must span along both in-plane axes: walls,
-    floors and large table tops, not a box side, a chair back or a cabinet's side."""
+    floors and large table tops, not a box side, a chair back or a cabinet's side. Range: >= 0."""
 
     corner_second_extent: float = 0.6
     """Beside one piece that spans ``corner_min_extent``, the others need only this on
-    their shorter in-plane axis..."""
+    their shorter in-plane axis... Range: >= 0."""
 
     corner_second_length: float = 1.2
-    """...and this on their longer one (a strip of the next wall seen past a corner)."""
+    """...and this on their longer one (a strip of the next wall seen past a corner).
+    Range: >= 0."""
 
     corner_stride: int = 4
-    """The corner test runs on every this-many-th pixel in each direction (speed)."""
+    """The corner test runs on every this-many-th pixel in each direction (speed). Range: >= 1."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "depth_jump": "> 0",
+                "depth_jump_rel": ">= 0",
+                "min_piece_frac": "in [0, 1]",
+                "corner_min_frac": "in [0, 1]",
+                "crease_angle": "> 0",
+                "plane_angle": "> 0",
+                "plane_share": "in [0, 1]",
+                "corner_min_piece_frac": "in [0, 1]",
+                "corner_min_extent": ">= 0",
+                "corner_second_extent": ">= 0",
+                "corner_second_length": ">= 0",
+                "corner_stride": ">= 1",
+            },
+        )
 
 
 def depth_seams(depth: np.ndarray, config: HygieneConfig) -> np.ndarray:

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.lift.merge import union_min
 from re0.masks.base import MaskProvider, ProviderBase
 from re0.masks.cache import CachedProvider, read_label_png, write_label_png
@@ -100,19 +101,32 @@ class NoiseConfig:
     """Per-frame perturbations of the oracle masks, as real 2D segmenters make them."""
 
     seed: int = 0
-    """Seed; each frame's perturbation is a function of (seed, frame index)."""
+    """Seed; each frame's perturbation is a function of (seed, frame index). Range: >= 0."""
 
     p_split: float = 0.15
-    """Probability that a mask is split in two across its major axis."""
+    """Probability that a mask is split in two across its major axis. Range: in [0, 1]."""
 
     p_merge: float = 0.10
-    """Probability that a mask is merged with one (random) touching neighbour."""
+    """Probability that a mask is merged with one (random) touching neighbour. Range: in [0, 1]."""
 
     p_drop: float = 0.10
-    """Probability that a mask is dropped (becomes background)."""
+    """Probability that a mask is dropped (becomes background). Range: in [0, 1]."""
 
     erode: int = 1
-    """Pixels of border eroded from every mask (boundaries are where masks are wrong)."""
+    """Pixels of border eroded from every mask (boundaries are where masks are wrong).
+    Range: >= 0."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "seed": ">= 0",
+                "p_split": "in [0, 1]",
+                "p_merge": "in [0, 1]",
+                "p_drop": "in [0, 1]",
+                "erode": ">= 0",
+            },
+        )
 
 
 def _neighbour_pairs(labels: np.ndarray) -> np.ndarray:
@@ -210,16 +224,21 @@ class ClassicalConfig:
     """Felzenszwalb graph segmentation on colour + depth (no weights)."""
 
     scale: float = 200.0
-    """Felzenszwalb's scale: larger gives larger segments."""
+    """Felzenszwalb's scale: larger gives larger segments. Range: > 0."""
 
     sigma: float = 0.8
-    """Gaussian pre-smoothing (pixels)."""
+    """Gaussian pre-smoothing (pixels). Range: >= 0."""
 
     min_size: int = 150
-    """Smallest segment, pixels at the processing resolution."""
+    """Smallest segment, pixels at the processing resolution. Range: >= 0."""
 
     depth_weight: float = 60.0
-    """How many colour levels (0..255) one metre of depth difference counts as."""
+    """How many colour levels (0..255) one metre of depth difference counts as. Range: >= 0."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self, {"scale": "> 0", "sigma": ">= 0", "min_size": ">= 0", "depth_weight": ">= 0"}
+        )
 
 
 class ClassicalProvider(ProviderBase):

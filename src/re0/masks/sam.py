@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from re0.checks import check_ranges
 from re0.masks.sam_decoder import build_window_decoder
 from re0.masks.sam_rules import (
     clean_mask,
@@ -79,15 +80,15 @@ class SamConfig:
 
     tile_size: tuple[int, int] | None = (336, 448)
     """Height and width (multiples of 16) of a frame's tile in the 1024 x 1024 encoder
-    input: six 240 x 320 frames per encoder run. None: SAM's own, one frame per run."""
+    input: six 240 x 320 frames per encoder run. None: SAM's own, one frame per run. Range: > 0."""
 
     grid: tuple[int, int] = (7, 9)
     """Rows and columns of point prompts (SAM's cell centres); denser grids cost decoder
-    time without a consistent gain in 3D."""
+    time without a consistent gain in 3D. Range: >= 1."""
 
     chunk: int = 20
     """Prompts per decoder call. Points inside masks of earlier chunks are skipped, so
-    smaller chunks skip more but batch less."""
+    smaller chunks skip more but batch less. Range: >= 1."""
 
     skip_covered: bool = True
     """Skip grid points inside an accepted mask (of at most ``part_max_frac``): they would
@@ -95,24 +96,25 @@ class SamConfig:
 
     gap_prompts: int = 8
     """After the grid, one prompt in each uncovered region of ``gap_min_frac`` (at most
-    this many, 0 = off): the floor between furniture, an object between grid points."""
+    this many, 0 = off): the floor between furniture, an object between grid points. Range: >= 0."""
 
     gap_min_frac: float = 0.01
-    """Smallest uncovered region, as a share of the frame, that gets a gap prompt."""
+    """Smallest uncovered region, as a share of the frame, that gets a gap prompt.
+    Range: in [0, 1]."""
 
     pred_iou_thresh: float = 0.8
     """Minimum predicted IoU of a token. Below SAM AMG's 0.88, which kept too few masks:
-    MobileSAM on upscaled frames predicts lower IoUs."""
+    MobileSAM on upscaled frames predicts lower IoUs. Range: in [0, 1]."""
 
     stability_score_thresh: float = 0.9
     """Minimum stability (IoU of the token's low-res mask at logits ``t + offset`` and
-    ``t - offset``); below SAM AMG's 0.95 for the same reason."""
+    ``t - offset``); below SAM AMG's 0.95 for the same reason. Range: in [0, 1]."""
 
     stability_score_offset: float = 1.0
-    """Logit offset of the stability score (SAM AMG's)."""
+    """Logit offset of the stability score (SAM AMG's). Range: >= 0."""
 
     mask_threshold: float = 0.0
-    """Logit threshold of a mask pixel (SAM's)."""
+    """Logit threshold of a mask pixel (SAM's). Range: finite."""
 
     granularity: str = "largest"
     """Token per prompt: the ``"largest"`` that passes (a point on a chair back gives the
@@ -120,44 +122,71 @@ class SamConfig:
 
     mask_nms_thresh: float = 0.7
     """Masks with mask IoU above this are duplicates; the higher IoU x stability stays.
-    Mask IoU, not SAM's box NMS: a chair under a desk shares most of the desk's box."""
+    Mask IoU, not SAM's box NMS: a chair under a desk shares most of the desk's box.
+    Range: in [0, 1]."""
 
     part_thresh: float = 0.85
     """A mask with this share of its area inside one larger kept mask is a part of it and
-    dropped, so chairs and shelves stay whole; 1.01 keeps parts."""
+    dropped, so chairs and shelves stay whole; 1.01 keeps parts. Range: >= 0."""
 
     part_max_frac: float = 0.3
     """Only masks up to this share of the frame absorb parts or cover grid points, so a
-    wall or floor does not swallow the board or box on it (painted on top instead)."""
+    wall or floor does not swallow the board or box on it (painted on top instead).
+    Range: in [0, 1]."""
 
     min_region_frac: float = 0.001
     """Islands and holes under this share of the frame are removed / filled (SAM AMG's
-    ``min_mask_region_area``, relative so that it holds at any frame size)."""
+    ``min_mask_region_area``, relative so that it holds at any frame size). Range: in [0, 1]."""
 
     min_mask_frac: float = 0.002
-    """Masks, and painted labels, under this share of the frame are dropped."""
+    """Masks, and painted labels, under this share of the frame are dropped. Range: in [0, 1]."""
 
     max_mask_frac: float = 0.8
     """Tokens over this share of the frame fail (a wall with everything on it); the point
-    falls back to a finer token."""
+    falls back to a finer token. Range: in [0, 1]."""
 
     part_color_dist: float = 0.13
     """With ``"largest"``: the next smaller token is taken when the larger adds a region of
-    mean RGB (0..1) further than this from it, so touching objects stay apart. 0 = off."""
+    mean RGB (0..1) further than this from it, so touching objects stay apart. 0 = off.
+    Range: >= 0."""
 
     part_keep_color_dist: float = 0.13
     """A part (``part_thresh``) whose mean RGB differs from the rest of its host by more
-    than this is kept as an object on it (a box on a table). 0 = off."""
+    than this is kept as an object on it (a box on a table). 0 = off. Range: >= 0."""
 
     part_keep_max_share: float = 0.3
     """...when it has at most this share of the host's area: objects on a surface are small
-    next to it, the coloured parts of one object (bedding on a bed) are not."""
+    next to it, the coloured parts of one object (bedding on a bed) are not. Range: in [0, 1]."""
 
     threads: int = 2
     """ONNX Runtime intra-op threads (both cores of the reference machine); results do not
-    depend on it."""
+    depend on it. Range: >= 1."""
 
     def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "tile_size": "> 0",
+                "grid": ">= 1",
+                "chunk": ">= 1",
+                "gap_prompts": ">= 0",
+                "gap_min_frac": "in [0, 1]",
+                "pred_iou_thresh": "in [0, 1]",
+                "stability_score_thresh": "in [0, 1]",
+                "stability_score_offset": ">= 0",
+                "mask_threshold": "finite",
+                "mask_nms_thresh": "in [0, 1]",
+                "part_thresh": ">= 0",
+                "part_max_frac": "in [0, 1]",
+                "min_region_frac": "in [0, 1]",
+                "min_mask_frac": "in [0, 1]",
+                "max_mask_frac": "in [0, 1]",
+                "part_color_dist": ">= 0",
+                "part_keep_color_dist": ">= 0",
+                "part_keep_max_share": "in [0, 1]",
+                "threads": ">= 1",
+            },
+        )
         if self.tile_size is not None:
             th, tw = self.tile_size
             if th % PATCH or tw % PATCH or not (0 < th <= INPUT_SIZE and 0 < tw <= INPUT_SIZE):

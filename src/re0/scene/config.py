@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.scene.fuse import FuseConfig
 from re0.scene.types import SceneError
 
@@ -22,7 +23,7 @@ class ReadConfig:
 
     frame_step: int = 10
     """Use every k-th frame ("jump frame" of the paper; 10 there), or a smaller step
-    where ``min_frames`` asks for it."""
+    where ``min_frames`` asks for it. Range: >= 1."""
 
     min_frames: int = 50
     """re0: when every ``frame_step``-th frame would leave fewer frames than this, the
@@ -30,16 +31,17 @@ class ReadConfig:
     captured scan keeps enough views for the view-consensus merge (scene0470_00's 110
     views: step 2, 55 views, instead of 11). A scan of ``frame_step x min_frames``
     frames or more (500: 17 s of 30 fps video) keeps the step. 0 = exactly every
-    ``frame_step``-th frame (``--method paper``)."""
+    ``frame_step``-th frame (``--method paper``). Range: >= 0."""
 
     size: tuple[int, int] = (240, 320)
-    """Processing resolution (height, width) for masks, depth and projection (paper: 240 x 320)."""
+    """Processing resolution (height, width) for masks, depth and projection (paper: 240 x 320).
+    Range: > 0."""
 
     depth_scale: float = 1000.0
-    """Depth PNG units per metre (ScanNet: millimetres, so 1000)."""
+    """Depth PNG units per metre (ScanNet: millimetres, so 1000). Range: > 0."""
 
     max_depth: float = 0.0
-    """Depth beyond this many metres is treated as invalid; 0 keeps everything."""
+    """Depth beyond this many metres is treated as invalid; 0 keeps everything. Range: >= 0."""
 
     ply: str | None = field(default=None)
     """Point cloud file inside the scene folder; None picks ``<scene>_vh_clean_2.ply``
@@ -49,7 +51,20 @@ class ReadConfig:
     """Key frames by camera motion, independent of the capture rate: after the frame
     step, a frame is kept only when the camera has moved at least this many metres or
     turned this many degrees since the last kept frame (e.g. ``(0.1, 8)`` with
-    ``frame_step=1``). None = every ``frame_step``-th frame."""
+    ``frame_step=1``). None = every ``frame_step``-th frame. Range: > 0."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "frame_step": ">= 1",
+                "min_frames": ">= 0",
+                "size": "> 0",
+                "depth_scale": "> 0",
+                "max_depth": ">= 0",
+                "key_motion": "> 0",
+            },
+        )
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -73,17 +88,21 @@ class SourceConfig:
 
     intrinsics: tuple[float, float, float, float] | None = None
     """Colour camera FX,FY,CX,CY in pixels of the colour image, replacing the scan's
-    (needed for TUM folders whose name does not say freiburg1/2/3)."""
+    (needed for TUM folders whose name does not say freiburg1/2/3). Range: > 0."""
 
     depth_scale: float | None = None
     """Depth units per metre, replacing the layout's (ScanNet and 7-Scenes 1000, TUM
-    5000, manifest: its depth_scale field)."""
+    5000, manifest: its depth_scale field). Range: > 0."""
 
     tolerance: float = 0.02
-    """TUM: largest timestamp gap, seconds, when pairing colour with depth and poses."""
+    """TUM: largest timestamp gap, seconds, when pairing colour with depth and poses.
+    Range: >= 0."""
 
     fuse: FuseConfig = field(default_factory=FuseConfig)
     """How a scan without a point cloud gets one from its depth frames."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"intrinsics": "> 0", "depth_scale": "> 0", "tolerance": ">= 0"})
 
 
 def parse_intrinsics(text: str) -> tuple[float, float, float, float]:

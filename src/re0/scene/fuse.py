@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.scene.types import Frame, Intrinsics
 
 # Voxel keys pack three signed 21-bit cell indices into one int64 (63 bits), so the
@@ -37,24 +38,34 @@ class FuseConfig:
 
     voxel: float = 0.02
     """Voxel edge, metres: one output point per occupied voxel (2 cm, like ScanNet's
-    ``vh_clean_2`` density)."""
+    ``vh_clean_2`` density). Range: > 0."""
 
     min_views: int = 2
     """Drop voxels seen by fewer frames than this (flying pixels, noise). Capped at the
-    number of frames fused, so a one-frame scan still gives a cloud."""
+    number of frames fused, so a one-frame scan still gives a cloud. Range: >= 0."""
 
     stride: int = 1
     """Use every ``stride``-th depth pixel in each direction (1 = all pixels of the
-    frame at the processing resolution)."""
+    frame at the processing resolution). Range: >= 1."""
 
     max_depth: float = 0.0
-    """Ignore depth beyond this many metres (noisier far away); 0 keeps everything."""
+    """Ignore depth beyond this many metres (noisier far away); 0 keeps everything. Range: >= 0."""
 
     buffer: int = 2_000_000
     """Per-frame voxel entries held before they are merged into the running table;
-    bounds the merge temporaries (~70 bytes per entry)."""
+    bounds the merge temporaries (~70 bytes per entry). Range: >= 1."""
 
     def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "voxel": "> 0",
+                "min_views": ">= 0",
+                "stride": ">= 1",
+                "max_depth": ">= 0",
+                "buffer": ">= 1",
+            },
+        )
         if not self.voxel > 0:
             raise ValueError(f"voxel must be > 0, got {self.voxel}")
         if self.min_views < 1:

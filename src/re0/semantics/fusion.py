@@ -39,6 +39,7 @@ import numpy as np
 from PIL import UnidentifiedImageError
 
 from re0.arrays import l2_normalise
+from re0.checks import check_ranges
 from re0.lift.merge import FrameObservation, frame_table
 from re0.scene.pixels import open_image
 from re0.scene.types import Frame, Intrinsics, Scene, SceneError
@@ -53,26 +54,26 @@ class FusionConfig:
     """Settings of the aligned feature fusion (Eq. 6-7)."""
 
     k_scale: int = 3
-    """Frames per instance: the top ``k_scale`` by softmax(beta) (paper: 3)."""
+    """Frames per instance: the top ``k_scale`` by softmax(beta) (paper: 3). Range: >= 1."""
 
     lambdas: tuple[float, ...] = (0.1, 0.2, 0.3)
     """Box scales: a fraction of the box width/height added on each side; positive
-    enlarges, negative shrinks (paper: 0.1, 0.2, 0.3; see the module docstring)."""
+    enlarges, negative shrinks (paper: 0.1, 0.2, 0.3; see the module docstring). Range: > -0.5."""
 
     k_proj: float = 0.4
     """A frame is a valid view of an instance when more than this share of its points is
-    visible there (the merge module's k_proj, paper: 0.4)."""
+    visible there (the merge module's k_proj, paper: 0.4). Range: in [0, 1]."""
 
     fallback: bool = True
     """Instances with no valid view use their most visible frames instead of none."""
 
     min_box_pixels: int = 8
     """Skip a view whose box (before growing) is narrower or lower than this many
-    full-resolution pixels: a sliver says nothing about the object."""
+    full-resolution pixels: a sliver says nothing about the object. Range: >= 0."""
 
     batch_size: int = 64
     """Crops collected (across frames) before each call to the embedder; bounds the
-    memory held by crops."""
+    memory held by crops. Range: >= 1."""
 
     use_full_res: bool = True
     """Cut crops from the full-resolution colour file (``frame.color_path``) when there
@@ -80,6 +81,18 @@ class FusionConfig:
 
     weighted: bool = False
     """Average crop embeddings weighted by w_t instead of the paper's plain mean."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "k_scale": ">= 1",
+                "lambdas": "> -0.5",
+                "k_proj": "in [0, 1]",
+                "min_box_pixels": ">= 0",
+                "batch_size": ">= 1",
+            },
+        )
 
 
 @dataclass

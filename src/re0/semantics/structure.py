@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.lift.unions import instance_moments, uniform_extent
 
 #: The kinds, as codes: 0 = none.
@@ -46,44 +47,62 @@ class StructureConfig:
 
     max_tilt: float = 10.0
     """Degrees: a floor's or ceiling's normal within this of up, a wall's within this
-    of horizontal."""
+    of horizontal. Range: in [0, 90]."""
 
     max_thickness: float = 0.03
     """Metres: RMS distance of the instance's points from its plane at most this (a
-    floor that also holds a chair's legs is no plane)."""
+    floor that also holds a chair's legs is no plane). Range: >= 0."""
 
     min_extent: float = 1.0
     """Metres: a floor or ceiling spans at least this both ways in its plane (extent =
-    ``sqrt(12 x`` the variance), the length of a uniform segment)."""
+    ``sqrt(12 x`` the variance), the length of a uniform segment). Range: >= 0."""
 
     wall_height: float = 0.8
     """Metres: a wall spans at least this from bottom to top (ScanNet scans often stop
-    at 1.3-1.5 m, and furniture hides the rest)."""
+    at 1.3-1.5 m, and furniture hides the rest). Range: >= 0."""
 
     wall_length: float = 1.5
-    """Metres: a wall spans at least this along the floor (a door is narrower)."""
+    """Metres: a wall spans at least this along the floor (a door is narrower). Range: >= 0."""
 
     wall_reach: float = 0.5
     """Metres: a wall comes down to within this of the floor level (a whiteboard or a
-    window hangs higher)."""
+    window hangs higher). Range: >= 0."""
 
     level: float = 0.15
     """Metres: a floor's plane lies within this of the scan's low end (1st percentile
-    of the points' heights), a ceiling's within this of its top (99th)."""
+    of the points' heights), a ceiling's within this of its top (99th). Range: >= 0."""
 
     outside: float = 0.03
     """Share of the scan's points allowed beyond the plane (more than ``margin`` on
     its far side): the room is on one side of its floor, walls and ceiling; a cabinet
-    front or a table top has scan on both sides."""
+    front or a table top has scan on both sides. Range: in [0, 1]."""
 
     margin: float = 0.05
-    """Metres: points this close to the plane count as on it."""
+    """Metres: points this close to the plane count as on it. Range: >= 0."""
 
     sample: int = 20000
-    """Points of the scan sampled for the side test (seeded, so results repeat)."""
+    """Points of the scan sampled for the side test (seeded, so results repeat). Range: >= 1."""
 
     score: float = 0.9
-    """Label confidence given to an instance named this way."""
+    """Label confidence given to an instance named this way. Range: in [0, 1]."""
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {
+                "max_tilt": "in [0, 90]",
+                "max_thickness": ">= 0",
+                "min_extent": ">= 0",
+                "wall_height": ">= 0",
+                "wall_length": ">= 0",
+                "wall_reach": ">= 0",
+                "level": ">= 0",
+                "outside": "in [0, 1]",
+                "margin": ">= 0",
+                "sample": ">= 1",
+                "score": "in [0, 1]",
+            },
+        )
 
 
 def scene_up(ups: np.ndarray) -> np.ndarray | None:
