@@ -75,3 +75,23 @@ def test_empty_query_is_an_error() -> None:
     for text in ("", "   "):
         with pytest.raises(SceneError, match="text is empty"):
             rank_instances(res, text, embedder=None)
+
+
+def test_bad_destinations_and_sizes_are_one_line(
+    room: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "o"
+    assert main(["segment", str(room), "--out", str(out), *SEG, "--size", "60x80"]) == 0
+    capsys.readouterr()
+    cases = [
+        (["eval", "--pred", str(out), "--gt", str(room / "gt"), "--json",
+          str(tmp_path / "missing" / "e.json")], "does not exist"),
+        (["segment", str(room), "--out", str(tmp_path / "big"), *SEG, "--size", "100000x100000"],
+         "GiB of memory"),
+        (["view", str(out), "--port", "70000"], "in [1, 65535]"),
+    ]  # fmt: skip
+    for argv, says in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("re0: error:") and says in err and "\n" not in err
+    assert not (tmp_path / "big").exists() and not (tmp_path / "missing").exists()

@@ -440,3 +440,16 @@ def test_semantics_of_no_instances() -> None:
     arrays = semantic_arrays(sem, result.scores)
     assert arrays["features"].shape == (0, 3) and arrays["view_boxes"].shape == (0, 3, 3, 4)
     assert sem.confidence.shape == (0,)
+
+
+def test_query_destinations_checked_first(
+    segmented: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "afile").write_text("")
+    cases = [
+        (["--save-crops", str(tmp_path / "afile")], "not a folder"),
+        (["--ply", str(tmp_path / "no" / "x.ply")], "existing folder"),
+    ]
+    for extra, says in cases:
+        assert main(["query", str(segmented), "chair", *extra]) == 2
+        assert says in capsys.readouterr().err

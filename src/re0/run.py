@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import os
 import sys
 import time
 import warnings
@@ -22,7 +23,7 @@ from re0 import __version__
 from re0.config import RunConfig
 from re0.lift.registration import check_poses, pose_change
 from re0.outputs import Result, Summary, check_out_dir, instance_names, probe_out_dir, read_result
-from re0.scene.types import Scene
+from re0.scene.types import Scene, SceneError
 
 
 @functools.cache
@@ -113,6 +114,28 @@ def _semantics(
     return sem.labels.labels, sem.confidence, arrays, info, sem.seconds
 
 
+#: Bytes a frame needs per processing pixel while it is in flight, counted generously
+#: over the stages (colour, depth, labels, hygiene and projection arrays, a few frames
+#: at once on two threads), so a size that cannot fit is refused before any work.
+BYTES_PER_PIXEL = 256
+
+
+def check_frame_memory(size: tuple[int, int]) -> None:
+    """Refuse a processing size whose frame buffers would not fit in this machine's
+    available memory, saying how much they would need."""
+    h, w = size
+    need = h * w * BYTES_PER_PIXEL
+    try:
+        have = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not every platform reports it
+        return
+    if need > have:
+        raise SceneError(
+            f"--size {h}x{w}: the frames would need about {need / 2**30:.1f} GiB of memory, "
+            f"{have / 2**30:.1f} GiB is available; choose a smaller --size (default 240x320)"
+        )
+
+
 def open_scan(path: Path | str, config: RunConfig | None = None, *, cloud: bool = True) -> Any:
     """The scan at ``path`` read with the ``read`` and ``source`` settings of ``config``
     (:func:`re0.scene.readers.open_scene`)."""
@@ -181,6 +204,7 @@ def segment_scene(
     cfg.superpoints.cache = cfg.superpoints.cache and cfg.cache
     spec = cfg.masks or default_masks()
     provider_spec(spec)  # an unknown provider fails before any work
+    check_frame_memory(cfg.read.size)
     # OUT is only probed here (created by write_segmentation): an input error leaves none.
     out = probe_out_dir(Path(out))
     if not isinstance(scene, Scene):

@@ -27,6 +27,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from re0.checks import check_ranges
 from re0.outputs import instance_names, read_result
 from re0.pictures import instance_colors, label_colors
 from re0.scene.ply import read_ply
@@ -44,7 +45,8 @@ class ViewConfig:
     """Settings of ``re0 view``."""
 
     port: int = 8080
-    """Port on 127.0.0.1; when taken, the next free one is used (the address is printed)."""
+    """Port on 127.0.0.1; when taken, the next free one is used (the address is printed).
+    Range: in [1, 65535]."""
 
     point_size: float = 0.02
     """Rendered point size, metres (about the 2 cm spacing of ScanNet and fused clouds)."""
@@ -57,7 +59,15 @@ class ViewConfig:
     in the cloud and selectable by query)."""
 
     dim: float = 0.25
-    """Brightness left to points outside the highlighted instances (0 black, 1 unchanged)."""
+    """Brightness left to points outside the highlighted instances (0 black, 1 unchanged).
+    Range: in [0, 1]."""
+
+    def __post_init__(self) -> None:
+        try:
+            check_ranges(self, {"port": "in [1, 65535]", "point_size": "> 0", "top": ">= 1",
+                                "max_buttons": ">= 0", "dim": "in [0, 1]"})  # fmt: skip
+        except ValueError as err:
+            raise SceneError(f"re0 view: {err}") from err
 
 
 @dataclass

@@ -13,15 +13,22 @@ from pathlib import Path
 from typing import Any
 
 from re0.configdoc import doc
+from re0.scene.types import SceneError
 
 
 def write_json(path: Path, data: Any) -> None:
     """``data`` as JSON at ``path``, atomically (a temporary file renamed into place)."""
     from re0.outputs import _write_bytes
 
+    if not path.parent.is_dir():
+        raise SceneError(f"{path}: folder {path.parent} does not exist")
     tmp = path.with_name(f".{path.name}.tmp")
-    _write_bytes(tmp, json.dumps(data, indent=2).encode())
-    tmp.replace(path)
+    try:
+        _write_bytes(tmp, json.dumps(data, indent=2).encode())
+        tmp.replace(path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise SceneError(f"{path}: cannot write ({err.strerror or err})") from err
 
 
 def cmd_models(args: argparse.Namespace) -> int:
@@ -151,6 +158,11 @@ def cmd_query(args: argparse.Namespace) -> int:
     from re0.run import load_embedder
     from re0.semantics import search
 
+    # Where the extras go is checked before any work (a file in the way, no folder).
+    if args.save_crops is not None and args.save_crops.exists() and not args.save_crops.is_dir():
+        raise SceneError(f"--save-crops {args.save_crops}: exists and is not a folder")
+    if args.ply is not None and (args.ply.is_dir() or not args.ply.parent.is_dir()):
+        raise SceneError(f"--ply {args.ply}: not a file in an existing folder")
     seg = search.load_output(args.out)
     embedder = load_embedder(args.embedder or search.embedder_spec(seg))
     hits = search.rank_instances(seg, args.text, embedder, args.top)
