@@ -95,3 +95,16 @@ def test_bad_destinations_and_sizes_are_one_line(
         err = capsys.readouterr().err.strip()
         assert err.startswith("re0: error:") and says in err and "\n" not in err
     assert not (tmp_path / "big").exists() and not (tmp_path / "missing").exists()
+
+
+def test_ascii_ply_with_more_rows_than_its_header(tmp_path: Path) -> None:
+    from re0.scene.ply import read_ply
+
+    header = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\n"
+    header += "property float z\nend_header\n"
+    ply = tmp_path / "c.ply"
+    ply.write_text(header.format(n=3) + "0 0 0\n1 1 1\n2 2 2\n")
+    assert read_ply(ply)[0].shape == (3, 3)
+    ply.write_text(header.format(n=2) + "0 0 0\n1 1 1\n2 2 2\n")
+    with pytest.raises(SceneError, match="header lists 2 rows, the file holds 3"):
+        read_ply(ply)

@@ -48,12 +48,27 @@ def _read(path: Path) -> PlyData:
     array instead of one Python object per face: 0.003 against 0.3 s for scene0470_00's
     127k faces), else as plyfile reads any list."""
     try:
-        return PlyData.read(str(path), known_list_len={"face": dict.fromkeys(_FACE_LISTS, 3)})
+        data = PlyData.read(str(path), known_list_len={"face": dict.fromkeys(_FACE_LISTS, 3)})
     except FileNotFoundError:
         raise
     except Exception:
         # Not triangles (or not a PLY at all): read it the general way, which reports.
-        return PlyData.read(str(path))
+        data = PlyData.read(str(path))
+    if data.text:
+        _check_ascii_rows(path, data)
+    return data
+
+
+def _check_ascii_rows(path: Path, data: PlyData) -> None:
+    """An ASCII PLY holds one line per element row: plyfile stops at the header's counts
+    and would drop rows beyond them without a word, so more rows than the header says
+    is an error (a file edited or concatenated by hand)."""
+    raw = path.read_bytes()
+    body = raw[raw.index(b"end_header") :].split(b"\n", 1)[-1]
+    rows = sum(1 for line in body.splitlines() if line.strip())
+    listed = sum(int(e.count) for e in data.elements)
+    if rows != listed:
+        raise SceneError(f"{path}: the header lists {listed} rows, the file holds {rows}")
 
 
 def read_mesh(path: Path | str) -> Mesh:
@@ -74,6 +89,8 @@ def read_mesh(path: Path | str) -> Mesh:
         ply = _read(path)
     except FileNotFoundError as err:
         raise SceneError(f"{path}: missing") from err
+    except SceneError:
+        raise
     except Exception as err:  # plyfile raises several unrelated types on bad input
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise SceneError(f"{path}: not a readable PLY file ({msg})") from err
