@@ -14,7 +14,7 @@ import signal
 import sys
 import threading
 import warnings
-from typing import Any
+from typing import Any, NoReturn
 
 from re0 import __version__
 from re0.scene.types import SceneError
@@ -26,10 +26,18 @@ def _warn_one_line(
     print(f"re0: warning: {message}", file=sys.stderr)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as re0's one line (the usage is one ``--help`` away)."""
+
+    def error(self, message: str) -> NoReturn:
+        print(f"re0: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from re0.cli import export, segment, tools
 
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="re0",
         description="Zero-shot 3D instance segmentation of posed RGB-D scans (RE0).",
     )

@@ -127,6 +127,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from re0.scene.synth import SynthConfig, write_scene
 
     root: Path = args.out
+    if root.exists() and not root.is_dir():
+        raise SceneError(
+            f"{root}: exists and is not a folder (the demo writes a scene and outputs)"
+        )
     scene_dir = root / f"synth_{args.seed:03d}"
     print(f"1/3 synthesising a room (seed {args.seed}) in {scene_dir} ...")
     write_scene(scene_dir, SynthConfig(seed=args.seed))
