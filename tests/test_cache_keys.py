@@ -350,7 +350,8 @@ def test_text_embedding_key_hashes_each_model_file(
 def test_classifier_graph_key_is_the_weight_files_hash(
     tmp_path: Path, memo_fresh_files: None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from re0.semantics.effnet_onnx import cached_graph_path, file_digest
+    from re0.filehash import sha256_file as file_digest
+    from re0.semantics.effnet_onnx import cached_graph_path
 
     monkeypatch.setenv("RE0_CACHE_DIR", str(tmp_path / "cache"))
     weights = tmp_path / "lite0.pth"

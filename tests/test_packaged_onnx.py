@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from re0.semantics.effnet_onnx import cached_graph_path, file_digest, lite0_session
+from re0.filehash import sha256_file as file_digest
+from re0.semantics.effnet_onnx import cached_graph_path, lite0_session
 from re0.semantics.embedders import PackagedEmbedder, preprocess
 from re0.semantics.pth_reader import LEGACY_MAGIC, LEGACY_PROTOCOL, read_state_dict
 

@@ -7,6 +7,7 @@ load or has the wrong shape is recomputed, and one that cannot be written is ski
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -24,17 +25,26 @@ def load_npy(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
 
 
 def save_npy(path: Path, arr: np.ndarray) -> None:
-    """Write ``arr`` to ``path`` through a temporary file and a rename, so readers never
-    see a partial entry; a folder that cannot be written (read-only home, full disk)
-    leaves no entry and no error."""
+    """Write ``arr`` to ``path`` as a cache entry (:func:`write_atomic`)."""
+    buf = io.BytesIO()
+    np.save(buf, arr)
+    write_atomic(path, buf.getvalue())
+
+
+def write_atomic(path: Path, data: bytes) -> bool:
+    """Write a cache file through a temporary file and a rename, so readers never see a
+    partial entry; a folder that cannot be written (read-only home, full disk) leaves no
+    entry and no error. Returns whether the entry was written."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=path.suffix, dir=path.parent)
     except OSError:
-        return
+        return False
     try:
         with os.fdopen(fd, "wb") as f:
-            np.save(f, arr)
+            f.write(data)
         os.replace(tmp, path)
     except OSError:
         Path(tmp).unlink(missing_ok=True)
+        return False
+    return True

@@ -21,14 +21,14 @@ is ignored, and one that cannot be written is skipped: the memo only ever saves 
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Iterable
 from pathlib import Path
+
+from re0.cachefiles import write_atomic
 
 #: Files changed less than this long (ns) before they are hashed are not memoised.
 RACY_NS = 2_000_000_000
@@ -129,19 +129,8 @@ class HashCache:
         """Write the tables that changed (atomically; never fatal)."""
         for directory in sorted(self._dirty):
             doc = {"dir": str(directory), "files": self._tables[directory]}
-            dest = self._table_file(directory)
-            try:
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=dest.parent)
-            except OSError:
-                continue
-            try:
-                with os.fdopen(fd, "w") as f:
-                    json.dump(doc, f, separators=(",", ":"))
-                os.replace(tmp, dest)
-            except OSError:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
+            text = json.dumps(doc, separators=(",", ":"))
+            write_atomic(self._table_file(directory), text.encode())
         self._dirty.clear()
 
 

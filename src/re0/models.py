@@ -17,9 +17,7 @@ list`` (what is where, present or not).
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
-import hashlib
 import json
 import os
 import shutil
@@ -31,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from re0.filehash import file_sha256, sha256_file
 from re0.scene.types import SceneError
 
 #: The command that fetches missing models, named in every "missing model" error.
@@ -90,15 +89,6 @@ def model_dir() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "re0" / "models"
 
 
-def sha256_file(path: Path) -> str:
-    """Hex sha256 of a file, read in 1 MiB blocks (the encoder is 28 MB)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _spec(name: str) -> ModelSpec:
     for spec in MODELS:
         if spec.name == name:
@@ -107,22 +97,10 @@ def _spec(name: str) -> ModelSpec:
 
 
 def file_digest(path: Path) -> str:
-    """Hex sha256 of a file, memoised in a side file (``NAME.sha256``) keyed by the file's
-    size and mtime, so listing models or building a provider does not re-hash 44 MB
-    each time (46 ms here). A read-only folder works too, just without the memo."""
-    st = path.stat()
-    stamp = path.with_name(path.name + ".sha256")
-    tag = f"{st.st_size} {st.st_mtime_ns}"
-    try:
-        cached_tag, digest = stamp.read_text().strip().rsplit(" ", 1)
-        if cached_tag == tag:
-            return digest
-    except (OSError, ValueError):
-        pass
-    digest = sha256_file(path)
-    with contextlib.suppress(OSError):
-        stamp.write_text(f"{tag} {digest}\n")
-    return digest
+    """Hex sha256 of a model file through re0's hash memo (:mod:`re0.filehash`: keyed by
+    path, size, times and inode, ctime included), so listing models or building a
+    provider does not re-hash 44 MB each time, and a file rewritten in place is."""
+    return file_sha256(path)
 
 
 def _verified(path: Path, spec: ModelSpec) -> bool:

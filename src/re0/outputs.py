@@ -112,17 +112,12 @@ def _write_bytes(path: Path, data: bytes) -> None:
 
 def prepare_out_dir(out: Path) -> Path:
     """Create ``out`` (and parents); one-line errors for a file in the way or no permission."""
-    if out.exists() and not out.is_dir():
-        raise SceneError(f"{out}: output path exists and is not a folder")
+    probe_out_dir(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".re0-probe-"):
-            pass
-    except PermissionError as err:
-        raise SceneError(f"{out}: no permission to write here") from err
     except OSError as err:
         raise SceneError(f"{out}: cannot write ({err.strerror})") from err
-    return out
+    return probe_out_dir(out)
 
 
 def probe_out_dir(out: Path) -> Path:

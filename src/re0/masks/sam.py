@@ -242,7 +242,8 @@ class SamProvider:
     frame_inputs = ("color",)
 
     def __init__(self, config: SamConfig | None = None) -> None:
-        from re0.models import MODELS, cpu_session, file_digest, model_path, sha256_file
+        from re0.filehash import sha256_file
+        from re0.models import MODELS, cpu_session, file_digest, model_path
 
         self.config = config or SamConfig()
         cfg = self.config

@@ -19,7 +19,6 @@ on the stride-2 layers.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 from collections.abc import Callable
@@ -187,15 +186,6 @@ def build_lite0(state: dict[str, np.ndarray]) -> Any:
     model.ir_version = IR_VERSION
     onnx.checker.check_model(model)
     return model
-
-
-def file_digest(path: Path) -> str:
-    """sha256 of a file's contents (hex), read in 1 MiB blocks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def cached_graph_path(weights: Path, cache_dir: Path) -> Path:
