@@ -54,6 +54,36 @@ def scannet_cameras(root: Path) -> Cameras:
     return cams
 
 
+def numbered_frames(
+    color_dir: Path,
+    depth_dir: Path,
+    pose_dir: Path,
+    expected: str,
+    color_suffixes: tuple[str, ...] = (".jpg", ".jpeg", ".png"),
+) -> list[FrameEntry]:
+    """One entry per numbered colour image (``N.jpg`` or zero-padded ``NNNNN.jpg``), in
+    numeric order, with the depth PNG and pose text of the same number; a missing depth
+    or pose keeps the name it would have had (padded as the colour names are) for the
+    skip reason. ScanNet's export and the peers' preparations all name frames so."""
+    colors = numeric_stems(color_dir, color_suffixes)
+    if not colors:
+        raise SceneError(f"{color_dir}: no frames (expected {expected})")
+    depths = numeric_stems(depth_dir, (".png",))
+    poses = numeric_stems(pose_dir, (".txt",))
+    first = colors[min(colors)].stem
+    width = len(first) if first.startswith("0") else 1
+    entries = []
+    for fid in sorted(colors):
+        stem = f"{fid:0{width}d}"
+        pose_file = poses.get(fid, pose_dir / f"{stem}.txt")
+        depth = depths.get(fid, depth_dir / f"{stem}.png")
+        entries.append(
+            FrameEntry(fid, colors[fid], depth, partial(read_matrix, pose_file),
+                       pose_file=pose_file)
+        )  # fmt: skip
+    return entries
+
+
 class ScanNetLayout:
     """ScanNet export: color/N.jpg, depth/N.png, pose/N.txt, intrinsic/, <scene>_vh_clean_2.ply."""
 
@@ -62,20 +92,7 @@ class ScanNetLayout:
 
     def list_frames(self, root: Path, read: ReadConfig, source: SourceConfig) -> FrameListing:
         scan_folder(root)
-        colors = numeric_stems(root / "color", (".jpg", ".jpeg", ".png"))
-        if not colors:
-            raise SceneError(f"{root / 'color'}: no frames (expected color/N.jpg)")
-        depths = numeric_stems(root / "depth", (".png",))
-        poses = numeric_stems(root / "pose", (".txt",))
-        entries = []
-        for fid in sorted(colors):
-            # A missing file keeps the name it should have had, for the skip reason.
-            pose_file = poses.get(fid, root / "pose" / f"{fid}.txt")
-            depth = depths.get(fid, root / "depth" / f"{fid}.png")
-            entries.append(
-                FrameEntry(fid, colors[fid], depth, partial(read_matrix, pose_file),
-                           pose_file=pose_file)
-            )  # fmt: skip
+        entries = numbered_frames(root / "color", root / "depth", root / "pose", "color/N.jpg")
         return FrameListing(
             root=root,
             name=root.name,

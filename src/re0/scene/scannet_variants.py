@@ -21,14 +21,14 @@ under other names; ``docs/formats.md`` says where each layout was read from.
 
 from __future__ import annotations
 
-from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from re0.scene.config import ReadConfig, SourceConfig
-from re0.scene.files import numeric_stems, read_matrix, scan_folder
-from re0.scene.listing import Cameras, FrameEntry, FrameListing
+from re0.scene.files import read_matrix, scan_folder
+from re0.scene.listing import Cameras, FrameListing
+from re0.scene.scannet import numbered_frames
 from re0.scene.types import Intrinsics, SceneError
 
 #: The size MaskClustering's ``intrinsic_640.txt`` describes (its ``color_640`` frames).
@@ -63,30 +63,6 @@ def _cameras(color_file: Path, depth_file: Path | None) -> Cameras:
     return cams
 
 
-def _entries(
-    colors: dict[int, Path], depths: dict[int, Path], poses: dict[int, Path], depth_dir: Path,
-    pose_dir: Path, width: int,
-) -> list[FrameEntry]:  # fmt: skip
-    """One entry per colour image in numeric order; a missing depth or pose keeps the
-    name it would have had (zero-padded to ``width``) for the skip reason."""
-    out = []
-    for fid in sorted(colors):
-        stem = f"{fid:0{width}d}"
-        pose_file = poses.get(fid, pose_dir / f"{stem}.txt")
-        depth = depths.get(fid, depth_dir / f"{stem}.png")
-        out.append(
-            FrameEntry(
-                fid, colors[fid], depth, partial(read_matrix, pose_file), pose_file=pose_file
-            )
-        )
-    return out
-
-
-def _pad(colors: dict[int, Path]) -> int:
-    first = colors[min(colors)]
-    return len(first.stem) if first.stem.startswith("0") else 1
-
-
 class Sai3dLayout:
     """SAI3D posed_images/SCENE: NNNNN.jpg, NNNNN.png, NNNNN.txt, intrinsic_color.txt."""
 
@@ -99,15 +75,13 @@ class Sai3dLayout:
 
     def list_frames(self, root: Path, read: ReadConfig, source: SourceConfig) -> FrameListing:
         scan_folder(root)
-        colors = numeric_stems(root, (".jpg", ".jpeg"))
-        if not colors:
-            raise SceneError(f"{root}: no frames (expected NNNNN.jpg beside NNNNN.png, NNNNN.txt)")
+        entries = numbered_frames(
+            root, root, root, "NNNNN.jpg beside NNNNN.png, NNNNN.txt", (".jpg", ".jpeg")
+        )
         color_file = root / "intrinsic_color.txt"
         if not color_file.is_file():
             # mmdetection3d's extract_posed_images.py writes the colour camera as intrinsic.txt
             color_file = root / "intrinsic.txt"
-        entries = _entries(colors, numeric_stems(root, (".png",)), numeric_stems(root, (".txt",)),
-                           root, root, _pad(colors))  # fmt: skip
         name = root.name
         # SAI3D keeps the mesh in the scans/ folder beside posed_images/.
         mesh = root.parent.parent / "scans" / name / f"{name}_vh_clean_2.ply"
@@ -133,12 +107,7 @@ class Open3disLayout:
 
     def list_frames(self, root: Path, read: ReadConfig, source: SourceConfig) -> FrameListing:
         scan_folder(root)
-        colors = numeric_stems(root / "color", (".jpg", ".jpeg", ".png"))
-        if not colors:
-            raise SceneError(f"{root / 'color'}: no frames (expected color/NNNNN.jpg)")
-        depths = numeric_stems(root / "depth", (".png",))
-        poses = numeric_stems(root / "pose", (".txt",))
-        entries = _entries(colors, depths, poses, root / "depth", root / "pose", _pad(colors))
+        entries = numbered_frames(root / "color", root / "depth", root / "pose", "color/NNNNN.jpg")
         name = root.name
         # Open3DIS: <data>/<X>_2D_<n>interval/<split>/<scene> beside
         # <data>/<X>_3D/<split>/original_ply_files/<scene>.ply.
@@ -162,12 +131,9 @@ class MaskClusteringLayout:
 
     def list_frames(self, root: Path, read: ReadConfig, source: SourceConfig) -> FrameListing:
         scan_folder(root)
-        colors = numeric_stems(root / "color_640", (".jpg", ".jpeg", ".png"))
-        if not colors:
-            raise SceneError(f"{root / 'color_640'}: no frames (expected color_640/N.jpg)")
-        depths = numeric_stems(root / "depth", (".png",))
-        poses = numeric_stems(root / "pose", (".txt",))
-        entries = _entries(colors, depths, poses, root / "depth", root / "pose", 1)
+        entries = numbered_frames(
+            root / "color_640", root / "depth", root / "pose", "color_640/N.jpg"
+        )
         k_file = root / "intrinsic_640.txt"
 
         def cams(csize: tuple[int, int], dsize: tuple[int, int]) -> tuple[Intrinsics, Intrinsics]:
