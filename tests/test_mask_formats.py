@@ -147,6 +147,50 @@ def test_transposed_masks_are_an_error(tmp_path: Path) -> None:
     assert provider(_frame((60, 80), 2)).shape == (60, 80)
 
 
+def test_masks_at_the_colour_size_follow_the_colour_to_depth_map(tmp_path: Path) -> None:
+    # Raw ScanNet-like cameras: a wider colour image whose centre is off the depth
+    # camera's, so a plain resize would shift every mask by several pixels.
+    proc = Intrinsics(fx=290.0, fy=290.0, cx=159.5, cy=119.5, width=320, height=240)
+    col = Intrinsics(fx=1170.0, fy=1170.0, cx=660.0, cy=470.0, width=1296, height=968)
+    frame = _frame((240, 320))
+    frame.intrinsics, frame.color_intrinsics = proc, col
+    # Labels at the colour size: 16-pixel blocks, each its own id.
+    v, u = np.mgrid[0:968, 0:1296]
+    labels = 1 + (v // 16) * 100 + u // 16
+    write_label_png(tmp_path / "0.png", labels.astype(np.uint16))
+    out = PrecomputedProvider(tmp_path)(frame)
+    assert out.shape == (240, 320)
+    # Every processing pixel's ray meets the colour image where its label was drawn.
+    vp, up = np.mgrid[0:240, 0:320]
+    uc = np.floor(col.fx / proc.fx * (up - proc.cx) + col.cx + 0.5).astype(int)
+    vc = np.floor(col.fy / proc.fy * (vp - proc.cy) + col.cy + 0.5).astype(int)
+    inside = (uc >= 0) & (uc < 1296) & (vc >= 0) & (vc < 968)
+    expect = np.where(inside, labels[vc.clip(0, 967), uc.clip(0, 1295)], 0)
+    assert np.mean(out == expect) > 0.97  # block borders may round either way
+    resized = labels[(np.arange(240) * 968 // 240)[:, None], (np.arange(320) * 1296 // 320)]
+    assert np.mean(resized == expect) < 0.5  # the test tells the two apart
+    # The oracle's masks are drawn on depth pixels: a plain resize, never the colour map.
+    frame.color_intrinsics = Intrinsics(fx=1.0, fy=1.0, cx=0, cy=0, width=640, height=480)
+    write_label_png(
+        tmp_path / "1.png", np.repeat(np.arange(480, dtype=np.uint16), 640).reshape(480, 640)
+    )
+    frame.index = 1
+    precomputed = PrecomputedProvider(tmp_path)
+    precomputed.depth_grid = True
+    assert np.array_equal(precomputed(frame)[:, 0], np.arange(240) * 2 + 1)
+
+
+def test_masks_of_another_size_are_an_error_naming_the_sizes(tmp_path: Path) -> None:
+    frame = _frame((60, 80))
+    frame.color_intrinsics = Intrinsics(fx=1, fy=1, cx=0, cy=0, width=200, height=100)
+    write_label_png(tmp_path / "0.png", np.ones((70, 70), np.uint8))
+    with pytest.raises(SceneError) as err:
+        PrecomputedProvider(tmp_path)(frame)
+    msg = str(err.value)
+    assert "0.png: masks are 70x70" in msg and "100x200 (the colour image)" in msg
+    assert "60x80 (the processing frame)" in msg and "\n" not in msg
+
+
 def test_mixed_kinds_for_one_frame_are_an_error(tmp_path: Path) -> None:
     write_label_png(tmp_path / "3.png", np.ones((6, 8), np.uint8))
     np.save(tmp_path / "3.npy", np.ones((1, 6, 8), bool))

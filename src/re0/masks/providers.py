@@ -23,22 +23,45 @@ from re0.masks.base import MaskProvider, ProviderBase
 from re0.masks.cache import CachedProvider, read_label_png, write_label_png
 from re0.masks.formats import is_transposed, list_mask_files, mask_files, read_mask_file
 from re0.registry import DEFAULT_MASKS, MASK_PROVIDERS, MaskProviderSpec, split_spec
+from re0.scene.pixels import resize_nearest, warp_labels
 from re0.scene.types import Frame, Scene, SceneError
-
-
-def resize_labels(labels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Nearest-neighbour resize of a label image on pixel centres (never blends ids)."""
-    h, w = shape
-    if labels.shape == (h, w):
-        return labels
-    rows = ((np.arange(h) + 0.5) * labels.shape[0] / h).astype(np.int64)
-    cols = ((np.arange(w) + 0.5) * labels.shape[1] / w).astype(np.int64)
-    return labels[rows[:, None], cols[None, :]]
 
 
 def _key(name: str, cfg: object) -> str:
     payload = json.dumps({"name": name, "cfg": asdict(cfg) if cfg is not None else None})  # type: ignore[call-overload]
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def fit_labels(
+    labels: np.ndarray, frame: Frame, path: Path, depth_grid: bool = False
+) -> np.ndarray:
+    """A precomputed label image brought into ``frame``'s processing pixels.
+
+    At the processing size it is used as it is. At the full colour image's size (and not
+    ``depth_grid``) it goes through the colour-to-depth map of :func:`warp_labels`: a
+    plain resize would shift masks wherever the colour and depth cameras differ in
+    field of view or centre (raw ScanNet's 1296x968 colour against 640x480 depth). With
+    the processing frame's aspect ratio (within 2 %) it is the depth camera at another
+    resolution, resized nearest-neighbour. Any other size is a SceneError naming
+    ``path``: a transposed or cropped mask resized without a word would be wrong
+    everywhere.
+    """
+    size = (int(labels.shape[0]), int(labels.shape[1]))
+    h, w = frame.shape
+    if size == (h, w):
+        return labels
+    ck = frame.color_intrinsics
+    if ck is not None and not depth_grid and size == (ck.height, ck.width):
+        return warp_labels(labels, ck, frame.intrinsics)
+    if size[0] > 0 and size[1] > 0 and abs((size[0] / size[1]) / (h / w) - 1) < 0.02:
+        return resize_nearest(labels, (h, w))
+    sizes = [f"{h}x{w} (the processing frame)", f"any size of aspect {h}:{w} (depth camera)"]
+    if ck is not None and not depth_grid:
+        sizes.insert(1, f"{ck.height}x{ck.width} (the colour image)")
+    hint = " (height and width swapped?)" if is_transposed(size, frame.shape) else ""
+    raise SceneError(
+        f"{path}: masks are {size[0]}x{size[1]} (HxW){hint}; expected {' or '.join(sizes)}"
+    )
 
 
 class PrecomputedProvider(ProviderBase):
@@ -47,10 +70,17 @@ class PrecomputedProvider(ProviderBase):
     ``DIR/N.npz`` boolean stacks (:mod:`re0.masks.formats`: which, and how overlapping
     masks are painted).
 
-    Masks of any size are resized nearest-neighbour to the processing resolution, except
-    the frame's size with height and width swapped, which is an error. They are not
-    cached: they are files already.
+    A mask may have one of three sizes (:func:`fit_labels`): the processing frame's; the
+    full colour image's (CropFormer or SAM run on the raw colour), which is brought into
+    the processing frame by the colour-to-depth map the colour itself goes through; or
+    the depth camera's at another resolution (the processing frame's aspect ratio),
+    resized nearest-neighbour. Any other size, a transposed one included, is an error
+    naming the sizes it could have had. They are not cached: they are files already.
     """
+
+    depth_grid = False
+    """Masks are drawn on the depth camera's pixels, never the colour camera's (the
+    oracle's ``gt_masks`` hold the instance seen at each depth pixel)."""
 
     def __init__(self, folder: Path, scene: Scene | None = None) -> None:
         self.folder = Path(folder)
@@ -75,14 +105,7 @@ class PrecomputedProvider(ProviderBase):
         path = self.files.get(frame.index)
         if path is None:
             raise SceneError(f"{self.folder / f'{frame.index}.png'}: mask image missing")
-        labels = read_mask_file(path, frame.shape)
-        size = (int(labels.shape[0]), int(labels.shape[1]))
-        if is_transposed(size, frame.shape):
-            raise SceneError(
-                f"{path}: masks are {size[0]}x{size[1]} (HxW) for a "
-                f"{frame.shape[0]}x{frame.shape[1]} frame: height and width swapped?"
-            )
-        return resize_labels(labels, frame.shape)
+        return fit_labels(read_mask_file(path, frame.shape), frame, path, self.depth_grid)
 
     def cache_key(self) -> str:
         return _key(self.name, None)
@@ -94,6 +117,8 @@ class OracleProvider(PrecomputedProvider):
     def __init__(self, scene: Scene) -> None:
         super().__init__(scene.root / "gt_masks", scene)
         self.name = "oracle"
+
+    depth_grid = True
 
 
 @dataclass

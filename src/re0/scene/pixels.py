@@ -106,6 +106,21 @@ def load_color(path: ImageSource, color_k: Intrinsics, proc_k: Intrinsics) -> np
         raise SceneError(f"{path}: corrupt or unreadable colour image ({err})") from err
 
 
+def warp_labels(labels: np.ndarray, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarray:
+    """A label image in the colour camera's pixels brought into the processing camera by
+    the same map :func:`load_color` resamples the colour with, nearest-neighbour (ids are
+    never blended); processing pixels that fall outside the colour image are 0."""
+    src = Image.fromarray(np.ascontiguousarray(labels, dtype=np.int32), mode="I")
+    out = src.transform(
+        (proc_k.width, proc_k.height),
+        Image.Transform.AFFINE,
+        color_to_depth_affine(color_k, proc_k),
+        resample=Image.Resampling.NEAREST,
+        fillcolor=0,
+    )
+    return np.asarray(out, dtype=np.int32)
+
+
 def resize_nearest(arr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Nearest-neighbour resize on pixel centres of a (h, w) array to ``size`` = (H, W).
 
