@@ -11,9 +11,26 @@ pair codes) the range would outgrow the array, and the sort is used as before.
 
 from __future__ import annotations
 
+import tokenize
+import zipfile
+import zlib
 from typing import NamedTuple
 
 import numpy as np
+
+#: What ``np.load`` raises on a damaged ``.npy``/``.npz`` file besides OSError: a bad
+#: header fails in its literal parse (ValueError, SyntaxError, TokenError), a damaged
+#: zip member in zipfile or zlib, a short file with EOFError. Readers turn these into
+#: one-line SceneErrors naming the file.
+NPY_ERRORS: tuple[type[Exception], ...] = (
+    OSError,
+    ValueError,
+    EOFError,
+    SyntaxError,
+    tokenize.TokenError,
+    zipfile.BadZipFile,
+    zlib.error,
+)
 
 # The counting pass allocates one slot per possible id: allow a range of a few times
 # the array's length (so it stays linear in N), and any range up to this floor.

@@ -14,12 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from re0.arrays import NPY_ERRORS
+
 
 def load_npy(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
     """The array at ``path`` if it loads and has ``shape``, else None."""
     try:
         arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError):
+    except NPY_ERRORS:
         return None
     return arr if arr.shape == shape else None
 

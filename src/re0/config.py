@@ -214,7 +214,7 @@ def _build(cls: type, data: Any, prefix: str, strict: bool) -> Any:
         if dataclasses.is_dataclass(typ):
             kwargs[name] = _build(typing.cast(type, typ), value, key + ".", strict)
         else:
-            kwargs[name] = _coerce(value, typ, key)
+            kwargs[name] = coerce(value, typ, f"config {key}")
     try:
         return cls(**kwargs)
     except RangeError as err:  # a field outside its range: name its whole key
@@ -223,8 +223,9 @@ def _build(cls: type, data: Any, prefix: str, strict: bool) -> Any:
         raise SceneError(f"config {prefix.rstrip('.') or 'root'}: {err}") from err
 
 
-def _coerce(value: Any, typ: Any, key: str) -> Any:
-    """``value`` as the field's type, or a one-line error naming the key."""
+def coerce(value: Any, typ: Any, key: str) -> Any:
+    """``value`` as the type ``typ`` (a field's annotation), or a one-line SceneError
+    starting with ``key`` (what to name: ``config merge.k_mask``, a file's field)."""
     origin, args = typing.get_origin(typ), typing.get_args(typ)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -232,37 +233,45 @@ def _coerce(value: Any, typ: Any, key: str) -> Any:
         errors = []
         for a in (a for a in args if a is not type(None)):
             try:
-                return _coerce(value, a, key)
+                return coerce(value, a, key)
             except SceneError as err:
                 errors.append(str(err))
-        raise SceneError(errors[0] if errors else f"config {key}: bad value {value!r}")
+        raise SceneError(errors[0] if errors else f"{key}: bad value {value!r}")
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise SceneError(f"config {key}: expected a list, got {value!r}")
+            raise SceneError(f"{key}: expected a list, got {value!r}")
         items = args if not (len(args) == 2 and args[1] is Ellipsis) else [args[0]] * len(value)
         if len(items) != len(value):
-            raise SceneError(f"config {key}: expected {len(items)} values, got {value!r}")
-        return tuple(_coerce(v, t, key) for v, t in zip(value, items, strict=True))
+            raise SceneError(f"{key}: expected {len(items)} values, got {value!r}")
+        return tuple(coerce(v, t, key) for v, t in zip(value, items, strict=True))
     if origin is typing.Literal:
         if value not in args:
-            raise SceneError(f"config {key}: {value!r} is not one of {list(args)}")
+            raise SceneError(f"{key}: {value!r} is not one of {list(args)}")
         return value
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise SceneError(f"{key}: expected a mapping, got {value!r}")
+        return {k: coerce(v, args[1], f"{key}.{k}") for k, v in value.items()} if args else value
+    if origin is list:
+        if not isinstance(value, list):
+            raise SceneError(f"{key}: expected a list, got {value!r}")
+        return [coerce(v, args[0], key) for v in value] if args else value
     if typ is bool:
         if isinstance(value, bool):
             return value
-        raise SceneError(f"config {key}: expected true or false, got {value!r}")
+        raise SceneError(f"{key}: expected true or false, got {value!r}")
     if typ is int:
         if isinstance(value, int) and not isinstance(value, bool):
             return value
-        raise SceneError(f"config {key}: expected an integer, got {value!r}")
+        raise SceneError(f"{key}: expected an integer, got {value!r}")
     if typ is float:
         if isinstance(value, int | float) and not isinstance(value, bool):
             return float(value)
-        raise SceneError(f"config {key}: expected a number, got {value!r}")
+        raise SceneError(f"{key}: expected a number, got {value!r}")
     if typ is str:
         if isinstance(value, str):
             return value
-        raise SceneError(f"config {key}: expected a string, got {value!r}")
+        raise SceneError(f"{key}: expected a string, got {value!r}")
     return value
 
 

@@ -12,14 +12,16 @@ import json
 import os
 import shutil
 import tempfile
+import typing
 import zipfile
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from re0 import __version__
+from re0.arrays import NPY_ERRORS
 from re0.lift.filter import instance_groups
 from re0.lift.unions import union_masks
 from re0.pictures import instance_colors, label_colors, topdown_marks, topdown_png
@@ -370,8 +372,10 @@ class Summary:
                 f"{where}: written by re0 {version}; re0 {__version__} reads output folders "
                 f"of re0 {'.'.join(map(str, OLDEST_READ))} and newer: segment the scan again"
             )
-        names = {f.name for f in fields(cls)}
-        known = {k: v for k, v in data.items() if k in names}
+        from re0.config import coerce
+
+        hints = typing.get_type_hints(cls)
+        known = {k: coerce(v, hints[k], f"{where}: {k}") for k, v in data.items() if k in hints}
         known["schema"] = SCHEMA_VERSION
         try:
             return cls(**known)
@@ -450,6 +454,21 @@ class Result:
         return same and self.summary == other.summary
 
 
+def _check_kind(
+    npz: Path, name: str, arr: np.ndarray, kind: str, shape: tuple[int, ...] | None
+) -> None:
+    """A one-line error unless ``arr`` is of numpy kind ``kind`` (integer "i" or float
+    "f", unsigned counting as integer) with ``shape`` (None: any 1-D shape)."""
+    is_kind = arr.dtype.kind in ("iu" if kind == "i" else "f")
+    ok_shape = arr.ndim == 1 if shape is None else arr.shape == shape
+    if not (is_kind and ok_shape):
+        want = "integer" if kind == "i" else "float"
+        dims = "(N,)" if shape is None else str(shape)
+        raise SceneError(
+            f"{npz}: {name} must be a {want} array of shape {dims}, got {arr.dtype} {arr.shape}"
+        )
+
+
 def read_summary(out: Path | str) -> Summary:
     """``OUT/summary.json``, typed; one-line errors naming the file."""
     path = Path(out) / "summary.json"
@@ -482,19 +501,22 @@ def read_result(out: Path | str) -> Result:
             arrays = {k: z[k] for k in z.files}
     except FileNotFoundError as err:
         raise SceneError(f"{npz}: missing") from err
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise SceneError(f"{npz}: unreadable ({err})") from err
+    except NPY_ERRORS as err:
+        raise SceneError(f"{npz}: unreadable ({err})".replace("\n", " ")) from err
     try:
         point_instance, scores = arrays["point_instance"], arrays["scores"]
     except KeyError as err:
         raise SceneError(f"{npz}: no {err.args[0]} array") from err
-    k = int(scores.shape[0])
+    k = int(scores.shape[0]) if scores.ndim else 0
     labels = arrays.get("labels", np.zeros(k, np.int32))
     features = arrays.get("features")
-    if labels.shape != (k,):
-        raise SceneError(f"{npz}: labels must have {k} entries, got {labels.shape}")
-    if features is not None and (features.ndim != 2 or features.shape[0] != k):
-        raise SceneError(f"{npz}: features must be K x D with K = {k}, got {features.shape}")
+    _check_kind(npz, "point_instance", point_instance, "i", None)
+    _check_kind(npz, "scores", scores, "f", (k,))
+    _check_kind(npz, "labels", labels, "i", (k,))
+    if features is not None:
+        _check_kind(npz, "features", features, "f", (k, features.shape[-1] if features.ndim else 0))
+    if point_instance.size and int(point_instance.min()) < 0:
+        raise SceneError(f"{npz}: point_instance has negative instance ids")
     if int(point_instance.max(initial=0)) > k:
         raise SceneError(f"{npz}: point_instance refers to instance > {k}")
     return Result(point_instance, scores, labels, features, summary, arrays, out)

@@ -297,6 +297,8 @@ def read_predictions(
         if not math.isfinite(conf):
             # The AP sorts by confidence: NaN would order the predictions arbitrarily.
             raise SceneError(f"{file}:{number}: confidence must be finite, got {parts[2]!r}")
+        if "\0" in parts[0]:
+            raise SceneError(f"{file}:{number}: mask path has a NUL byte, got {parts[0]!r}")
         if os.path.isabs(parts[0]):
             raise SceneError(f"{file}:{number}: mask path must be relative, got {parts[0]!r}")
         entries[(file.parent / parts[0]).resolve()] = (label, conf)

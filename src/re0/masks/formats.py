@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from re0.arrays import NPY_ERRORS
 from re0.masks.cache import read_label_png
 from re0.scene.types import SceneError
 
@@ -108,7 +109,7 @@ def read_stack(path: Path) -> np.ndarray:
                 arr = data[data.files[0]]
     except SceneError:
         raise
-    except (OSError, ValueError, EOFError) as err:
+    except NPY_ERRORS as err:
         raise SceneError(f"{path}: not a readable NumPy file ({err})") from err
     return _as_masks(path, arr)
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from re0.arrays import NPY_ERRORS
 from re0.scene.types import FrameBlob, ImageSource, Intrinsics, SceneError
 
 
@@ -230,7 +231,7 @@ def load_depth_any(
         )
     try:
         arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
+    except NPY_ERRORS as err:
         raise SceneError(f"{path}: corrupt or unreadable depth array ({err})") from err
     if arr.dtype.kind not in "uif":
         raise SceneError(f"{path}: depth array must be numeric, got {arr.dtype}")
@@ -241,7 +242,7 @@ def npy_size(path: Path) -> tuple[int, int]:
     """(width, height) of a ``.npy`` depth array from its header (no data read)."""
     try:
         arr = np.load(path, mmap_mode="r", allow_pickle=False)
-    except (OSError, ValueError) as err:
+    except NPY_ERRORS as err:
         raise SceneError(f"{path}: corrupt or unreadable depth array ({err})") from err
     if arr.ndim != 2:
         raise SceneError(f"{path}: depth must be 2-D, got shape {arr.shape}")
