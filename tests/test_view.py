@@ -149,7 +149,7 @@ def page_of() -> Iterator[Callable[[int], object]]:
         def open_page(port: int) -> object:
             page = browser.new_page(viewport={"width": 1000, "height": 700})
             page.goto(f"http://127.0.0.1:{port}/")
-            page.wait_for_selector("canvas", timeout=20_000)
+            page.wait_for_selector("canvas", timeout=90_000)
             return page
 
         try:
@@ -178,13 +178,29 @@ def _keep(page: object, name: str) -> None:
         page.screenshot(path=str(Path(folder) / f"{name}.png"))  # type: ignore[attr-defined]
 
 
-def _wait(cond: Callable[[], bool], timeout: float = 15.0) -> bool:
+def _wait(cond: Callable[[], bool], timeout: float = 90.0) -> bool:
+    """Poll ``cond`` until it holds; the bound is generous (software rendering on two
+    loaded cores can take tens of seconds), a passing test returns at once."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if cond():
             return True
         time.sleep(0.2)
     return cond()
+
+
+def _settled(page: object) -> np.ndarray:
+    """The canvas once two screenshots in a row agree (the cloud may arrive in chunks)."""
+    last = [_canvas(page)]
+
+    def same() -> bool:
+        now = _canvas(page)
+        done = bool(np.abs(now - last[0]).mean() < 0.5)
+        last[0] = now
+        return done
+
+    assert _wait(same), "the view never stopped changing"
+    return last[0]
 
 
 def test_browser_renders_highlights_and_queries(
@@ -197,8 +213,7 @@ def test_browser_renders_highlights_and_queries(
         page = page_of(viewer.port)
         # The cloud arrives over the websocket after the page: wait until it is drawn.
         assert _wait(lambda: _colourful(_canvas(page)) > 0.02), "point cloud not rendered"
-        time.sleep(0.5)
-        shot_all = _canvas(page)
+        shot_all = _settled(page)
         assert shot_all.std() > 20  # not blank
         _keep(page, "all")
 
@@ -206,7 +221,7 @@ def test_browser_renders_highlights_and_queries(
         page.get_by_role("button", name="#2 table").click()  # type: ignore[attr-defined]
         assert _wait(lambda: viewer.highlighted == (2,))
         assert _wait(lambda: _colourful(_canvas(page)) < 0.8 * _colourful(shot_all))
-        shot_two = _canvas(page)
+        shot_two = _settled(page)
         _keep(page, "clicked")
 
         # A query for "door" highlights instance 3 instead.
