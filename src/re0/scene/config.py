@@ -95,14 +95,44 @@ class SourceConfig:
     5000, manifest: its depth_scale field). Range: > 0."""
 
     tolerance: float = 0.02
-    """TUM: largest timestamp gap, seconds, when pairing colour with depth and poses.
-    Range: >= 0."""
+    """TUM and rosbag: largest timestamp gap, seconds, when pairing colour with depth and
+    poses. Range: >= 0."""
+
+    bag_color_topic: str | None = None
+    """rosbag: the colour topic (sensor_msgs Image or CompressedImage); None picks the
+    bag's only colour topic (its /compressed twin counts as the same)."""
+
+    bag_depth_topic: str | None = None
+    """rosbag: the depth topic (Image 16UC1 / 32FC1, CompressedImage 16-bit PNG or
+    compressedDepth); None picks the bag's only depth topic."""
+
+    bag_pose_topic: str | None = None
+    """rosbag: where poses come from: a nav_msgs/Odometry, geometry_msgs/PoseStamped,
+    PoseWithCovarianceStamped or TransformStamped topic, or /tf; None takes /tf when it
+    moves the depth image's frame, else the bag's only pose topic."""
+
+    bag_world_frame: str | None = None
+    """rosbag: the tf frame poses are given in; None: the root of the tf tree above the
+    camera frame."""
+
+    bag_pose_gap: float = 0.25
+    """rosbag: poses are interpolated between two samples around the depth stamp at most
+    this many seconds apart; otherwise the nearest sample within ``tolerance`` is used,
+    else the frame is skipped. Range: >= 0."""
 
     fuse: FuseConfig = field(default_factory=FuseConfig)
     """How a scan without a point cloud gets one from its depth frames."""
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"intrinsics": "> 0", "depth_scale": "> 0", "tolerance": ">= 0"})
+        check_ranges(
+            self,
+            {
+                "intrinsics": "> 0",
+                "depth_scale": "> 0",
+                "tolerance": ">= 0",
+                "bag_pose_gap": ">= 0",
+            },
+        )
 
 
 def parse_intrinsics(text: str) -> tuple[float, float, float, float]:

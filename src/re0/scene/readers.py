@@ -28,6 +28,7 @@ from re0.scene.nerfstudio import NerfstudioLayout
 from re0.scene.ply import read_mesh, write_ply
 from re0.scene.record3d import Record3dLayout
 from re0.scene.replica import ReplicaLayout
+from re0.scene.rosbag import RosbagLayout
 from re0.scene.scanner_app import ScannerAppLayout
 from re0.scene.scannet import ScanNetLayout
 from re0.scene.scannet_variants import MaskClusteringLayout, Open3disLayout, Sai3dLayout
@@ -49,6 +50,9 @@ scan_layout("nerfstudio", priority=9, help="nerfstudio transforms.json")(Nerfstu
 scan_layout("replica", priority=35, help="Replica results/ + traj.txt")(ReplicaLayout)
 scan_layout("record3d", priority=40, help="Record3D .r3d")(Record3dLayout)
 scan_layout("3dscanner", priority=45, help="3D Scanner App frame_N.json")(ScannerAppLayout)
+scan_layout("rosbag", priority=42, help="ROS bag (metadata.yaml + .db3/.mcap, or .bag)")(
+    RosbagLayout
+)
 # The peers' ScanNet variants before ScanNet: their folders may hold a color/ folder too.
 scan_layout("sai3d", priority=80, help="SAI3D NNNNN.jpg + intrinsic_color.txt")(Sai3dLayout)
 scan_layout("maskclustering", priority=82, help="color_640/ + intrinsic_640.txt")(
