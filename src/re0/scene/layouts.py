@@ -30,6 +30,7 @@ from re0.scene.capture_writers import (
 )
 from re0.scene.manifest import manifest_pose
 from re0.scene.ply import write_ply
+from re0.scene.rosbag_writer import write_rosbag, write_rosbag1
 from re0.scene.scannet_writers import (
     write_maskclustering,
     write_open3dis,
@@ -169,6 +170,8 @@ WRITERS["sens"] = write_sens_scan
 WRITERS["sai3d"] = write_sai3d
 WRITERS["open3dis"] = write_open3dis
 WRITERS["maskclustering"] = write_maskclustering
+WRITERS["rosbag"] = write_rosbag
+WRITERS["rosbag1"] = write_rosbag1
 
 
 def write_layout(
