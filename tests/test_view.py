@@ -5,6 +5,11 @@ The browser test writes a result folder of four box-shaped instances with synthe
 ``features`` (one axis each) and a toy text embedder that maps a word to its axis, so
 it needs no model: the page must load, the cloud must render (the screenshot is not
 blank), a click on an instance's button highlights it, and a query highlights another.
+
+``--follow``: a folder rewritten the way ``re0.outputs`` commits (staged, summary.json
+last) is shown anew with the highlight or the query applied again; a refresh whose read
+fails keeps the old result and says so once; a missing folder is waited for; in the
+browser, a refresh leaves the camera where it was.
 """
 
 from __future__ import annotations
@@ -12,7 +17,9 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -22,7 +29,8 @@ import pytest
 
 from re0.outputs import Summary, write_segmentation
 from re0.scene.types import SceneError
-from re0.view import ViewConfig, Viewer, load_result, rank, ray_pick
+from re0.view import ViewConfig, Viewer, load_result, rank, ray_pick, serve
+from re0.view_follow import summary_stamp
 
 CHROMIUM = Path("/usr/bin/chromium")
 WORDS = ("chair", "table", "door", "cabinet")
@@ -53,14 +61,18 @@ def _boxes(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(pts).astype(np.float32), np.concatenate(inst).astype(np.int32)
 
 
-def write_result(out: Path, features: bool = True) -> Path:
+def write_result(out: Path, features: bool = True, n: int = 4) -> Path:
+    """The boxes as a result folder, the first ``n`` of them instances (the others part
+    of the floor), written (or rewritten) as ``re0 segment`` writes it."""
     points, inst = _boxes(np.random.default_rng(0))
-    arrays = {"frame_ids": np.arange(3, dtype=np.int32)}
+    inst[inst > n] = 0
+    arrays = {"frame_ids": np.arange(3 + n, dtype=np.int32)}
     if features:
-        arrays["features"] = np.eye(4, dtype=np.float32)
-    summary = Summary(scene="boxes", semantics={"embedder": "toy"}, counts={"instances": 4})
-    write_segmentation(out, "boxes", points, inst, np.array([0.9, 0.8, 0.7, 0.6]),
-                       np.array([2, 4, 5, 7]), arrays, summary)  # fmt: skip
+        arrays["features"] = np.eye(4, dtype=np.float32)[:n]
+    counts = {"instances": n, "frames": 3 + n}
+    summary = Summary(scene="boxes", semantics={"embedder": "toy"}, counts=counts)
+    write_segmentation(out, "boxes", points, inst, np.array([0.9, 0.8, 0.7, 0.6][:n]),
+                       np.array([2, 4, 5, 7][:n]), arrays, summary)  # fmt: skip
     return out
 
 
@@ -119,6 +131,119 @@ def test_view_cli_rejects_a_non_result(tmp_path: Path, capsys: pytest.CaptureFix
 
     assert main(["view", str(tmp_path), "--port", str(_free_port())]) == 2
     assert "summary.json: missing" in capsys.readouterr().err
+    assert main(["view", str(tmp_path), "--follow", "--poll", "0"]) == 2
+    assert "poll = 0.0: must be in [0.05, 60]" in capsys.readouterr().err
+
+
+def test_view_cli_passes_follow(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import re0.view
+    from re0.cli import main
+
+    seen: list[ViewConfig] = []
+    monkeypatch.setattr(re0.view, "serve", lambda out, config, ready: seen.append(config))
+    assert main(["view", str(tmp_path), "--follow", "--poll", "0.2"]) == 0
+    assert seen[0].follow and seen[0].poll == 0.2
+
+
+# --------------------------------------------------------------------------------------
+# --follow
+
+
+def _refreshed(v: Viewer, n: int) -> bool:
+    """Wait until ``v`` has counted ``n`` refreshes and applied the last in full (an
+    update holds the viewer's lock from its count to its new cloud)."""
+    seen = _wait(lambda: v.refreshes >= n, 30)
+    with v._lock:
+        return seen and v.refreshes == n
+
+
+def test_viewer_follows_a_rewritten_folder(tmp_path: Path) -> None:
+    out = write_result(tmp_path / "out")
+    v = Viewer(load_result(out), ViewConfig(port=_free_port(), top=1, poll=0.05),
+               embedder=ToyEmbedder())  # fmt: skip
+    try:
+        v.follow(out, since=summary_stamp(out))
+        assert "no refresh yet" in v._header.content and "7 frames" in v._header.content
+        v.highlight((2,))
+        # A highlight whose instance is still there stays.
+        write_result(out, n=3)
+        assert _refreshed(v, 1), "the refresh was not noticed"
+        assert v.data.n_instances == 3 and len(v.buttons) == 3 and v.highlighted == (2,)
+        assert "3 instances" in v._header.content and "6 frames" in v._header.content
+        assert "refreshed at" in v._header.content and v.cloud.points.shape == (16000, 3)
+        # An active query runs again on the next result (its best hit changed).
+        assert v.run_query("a door") == [(3, pytest.approx(1.0))]
+        write_result(out, n=2)
+        assert _refreshed(v, 2)
+        assert v.queries == 2 and v.highlighted == (1,) and len(v.buttons) == 2
+        # A highlight of an instance the next result lacks is cleared.
+        v.highlight((2,))
+        write_result(out, n=1, features=False)
+        assert _refreshed(v, 3)
+        assert v.highlighted == () and v.query_box.disabled and v.top.max == 1
+        assert v.buttons[0].label.startswith("#1 chair")
+    finally:
+        v.close()
+
+
+def test_a_failed_read_keeps_the_old_result_then_takes_the_next(tmp_path: Path) -> None:
+    out = write_result(tmp_path / "out")
+    nxt = write_result(tmp_path / "next", n=2)
+    v = Viewer(load_result(out), ViewConfig(port=_free_port(), poll=0.05))
+    try:
+        warned: list[str] = []
+        follower = v.follow(out, since=summary_stamp(out))
+        follower.warn = warned.append
+        # A refresh whose instances.npz is cut short (a damaged file): the old result stays,
+        # one warning says why, however many polls fail on it.
+        good = (nxt / "instances.npz").read_bytes()
+        (out / "instances.npz").write_bytes(good[: len(good) // 2])
+        shutil.copy(nxt / "summary.json", out / "summary.tmp")
+        os.replace(out / "summary.tmp", out / "summary.json")
+        assert _wait(lambda: len(warned) == 1, 30), "the failed read was not reported"
+        assert "instances.npz" in warned[0] and "showing the previous result" in warned[0]
+        time.sleep(0.5)  # ten more polls on the damaged file
+        assert v.data.n_instances == 4 and v.refreshes == 0 and len(warned) == 1
+        # Fixed: the next poll takes it, without a refresh of summary.json.
+        (out / "instances.npz").write_bytes(good)
+        assert _refreshed(v, 1) and v.data.n_instances == 2 and len(warned) == 1
+    finally:
+        v.close()
+
+
+def test_follow_waits_for_a_missing_folder(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "later" / "out"
+    cfg = ViewConfig(port=_free_port(), follow=True, poll=0.05)
+    stop, ready = threading.Event(), threading.Event()
+    viewers: list[Viewer] = []
+
+    def on_ready(v: Viewer) -> None:
+        viewers.append(v)
+        ready.set()
+
+    t = threading.Thread(target=serve, args=(out, cfg), kwargs={"ready": on_ready, "stop": stop})
+    t.start()
+    try:
+        err = ""
+
+        def waiting() -> bool:
+            nonlocal err
+            err += capsys.readouterr().err
+            return "waiting for" in err
+
+        assert _wait(waiting, 30), err
+        time.sleep(0.3)  # polls on the missing folder say nothing more
+        write_result(out, n=3)
+        assert ready.wait(30), "the folder's first result was not loaded"
+        assert viewers[0].data.n_instances == 3
+        write_result(out, n=2)  # and it follows on from there
+        assert _wait(lambda: viewers[0].data.n_instances == 2, 30)
+    finally:
+        stop.set()
+        t.join(30)
+    err += capsys.readouterr().err
+    assert err == f"re0 view: waiting for {out / 'summary.json'} ...\n", err
+    assert not t.is_alive()
 
 
 # --------------------------------------------------------------------------------------

@@ -13,7 +13,10 @@ the scene's point cloud coloured by instance and a panel with
   ``instances.npz`` the box says that semantics are missing.
 
 Everything heavy (loading the embedder) happens on first use, so the page comes up at
-once. :class:`Viewer` is the testable core; :func:`serve` runs it until Ctrl-C.
+once. With ``--follow`` (:attr:`ViewConfig.follow`) the page follows the folder: each
+refresh (``re0 live``, a rerun of ``re0 segment``) replaces the cloud and the panel's
+instances while the camera stays where the user put it (:mod:`re0.view_follow`).
+:class:`Viewer` is the testable core; :func:`serve` runs it until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -28,10 +31,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from re0.checks import check_ranges
-from re0.outputs import instance_names, read_result
 from re0.pictures import instance_colors, label_colors
-from re0.scene.ply import read_ply
 from re0.scene.types import SceneError
+from re0.view_follow import Follower, Stamp, ViewData, load_result
+
+__all__ = ["TextEmbedder", "ViewConfig", "ViewData", "Viewer", "load_result", "open_viewer",
+           "rank", "ray_pick", "serve"]  # fmt: skip
 
 
 class TextEmbedder(Protocol):
@@ -49,107 +54,35 @@ class ViewConfig:
     Range: in [1, 65535]."""
 
     point_size: float = 0.02
-    """Rendered point size, metres (about the 2 cm spacing of ScanNet and fused clouds)."""
+    """Rendered point size, metres (about the 2 cm spacing of ScanNet and fused clouds).
+    Range: > 0."""
 
     top: int = 3
-    """Instances a query highlights (the most similar ones)."""
+    """Instances a query highlights (the most similar ones). Range: >= 1."""
 
     max_buttons: int = 300
     """Instances listed as buttons, highest score first (every instance stays clickable
-    in the cloud and selectable by query)."""
+    in the cloud and selectable by query). Range: >= 0."""
 
     dim: float = 0.25
     """Brightness left to points outside the highlighted instances (0 black, 1 unchanged).
     Range: in [0, 1]."""
 
+    follow: bool = False
+    """Reload the cloud and the instances whenever OUT is refreshed (re0 live, a rerun of
+    re0 segment), leaving the camera where it is; waits for OUT/summary.json when there
+    is none yet."""
+
+    poll: float = 0.5
+    """Seconds between two looks at OUT/summary.json when following. Range: in [0.05, 60]."""
+
     def __post_init__(self) -> None:
         try:
             check_ranges(self, {"port": "in [1, 65535]", "point_size": "> 0", "top": ">= 1",
-                                "max_buttons": ">= 0", "dim": "in [0, 1]"})  # fmt: skip
+                                "max_buttons": ">= 0", "dim": "in [0, 1]",
+                                "poll": "in [0.05, 60]"})  # fmt: skip
         except ValueError as err:
             raise SceneError(f"re0 view: {err}") from err
-
-
-@dataclass
-class ViewData:
-    """A result folder, loaded.
-
-    Attributes
-    ----------
-    scene : str
-    points : (N, 3) float32
-    point_instance : (N,) int32
-        1..K, 0 = none.
-    scores : (K,) float32
-    labels : (K,) int64
-        Class id per instance (0 = unknown).
-    label_names : list of str
-        Name of each instance's label ("" when unknown).
-    rgb : (N, 3) uint8 or None
-        The scan's own colours, when the cloud they belong to is at hand.
-    features : (K, D) float32 or None
-        L2-normalised instance embeddings, None before semantics.
-    embedder : str or None
-        Embedder spec recorded in ``summary.json``.
-    """
-
-    scene: str
-    points: np.ndarray
-    point_instance: np.ndarray
-    scores: np.ndarray
-    labels: np.ndarray
-    label_names: list[str]
-    rgb: np.ndarray | None
-    features: np.ndarray | None
-    embedder: str | None
-
-    @property
-    def n_instances(self) -> int:
-        return int(self.scores.shape[0])
-
-
-def load_result(out: Path | str) -> ViewData:
-    """:func:`re0.outputs.read_result` plus the positions of the instance PLY and, where
-    the cloud they belong to is at hand, the scan's own colours.
-
-    Raises
-    ------
-    SceneError
-        One line naming the missing or broken file.
-    """
-    out = Path(out)
-    res = read_result(out)
-    scene = res.summary.scene
-    # Positions: the cloud the outputs index. The instance PLY always has them; the
-    # fused PLY (mesh-free scans) or the scan's own cloud adds the scan colours.
-    ply = out / f"{scene}_instances.ply"
-    points, _ = read_ply(ply)
-    if points.shape[0] != res.point_instance.shape[0]:
-        raise SceneError(
-            f"{ply}: {points.shape[0]} points, instances.npz has {res.point_instance.shape[0]}"
-        )
-    rgb = None
-    for cand in (out / f"{scene}_fused.ply", Path(res.summary.point_cloud)):
-        if cand.name and cand.is_file():
-            try:
-                p, c = read_ply(cand)
-            except SceneError:
-                continue
-            if p.shape == points.shape:
-                rgb = c
-                break
-    labels = res.labels.astype(np.int64)
-    return ViewData(
-        scene=scene,
-        points=points.astype(np.float32),
-        point_instance=res.point_instance.astype(np.int32),
-        scores=res.scores.astype(np.float32),
-        labels=labels,
-        label_names=instance_names(labels, res.summary.instances),
-        rgb=rgb,
-        features=None if res.features is None else res.features.astype(np.float32),
-        embedder=res.summary.embedder,
-    )
 
 
 def rank(features: np.ndarray, text: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray]:
@@ -197,6 +130,10 @@ class Viewer:
         Instance ids highlighted now (empty: all shown in their colours).
     port : int
         The port actually bound.
+    refreshes : int
+        Results shown after the first one (:meth:`update`).
+    loaded_at : float
+        When the result shown was loaded (``time.time()``).
     """
 
     def __init__(
@@ -207,17 +144,29 @@ class Viewer:
     ) -> None:
         import viser
 
-        self.data = data
         self.config = cfg = config or ViewConfig()
         self._embedder_arg = embedder
         self._embedder: TextEmbedder | None = None
-        self._lock = threading.Lock()
+        # Reentrant: a refresh re-applies the highlight and the query through the same
+        # methods the page's callbacks call, on the follower's thread.
+        self._lock = threading.RLock()
         self.highlighted: tuple[int, ...] = ()
+        self._query: str | None = None  # the query whose hits are highlighted, if any
         self.queries = 0
+        self.refreshes = 0
+        self.loaded_at = time.time()
+        self._follower: Follower[ViewData] | None = None
+        self._top_wanted = cfg.top
         self.server = viser.ViserServer(host="127.0.0.1", port=cfg.port, verbose=False)
         self.port = int(self.server.get_port())
-        k = data.n_instances
-        self._instance_rgb = instance_colors(k)[data.point_instance]
+        self._mode = "instance"
+        self._set_data(data)
+        self._build_scene()
+        self._build_gui()
+
+    def _set_data(self, data: ViewData) -> None:
+        self.data = data
+        self._instance_rgb = instance_colors(data.n_instances)[data.point_instance]
         point_label = np.r_[0, data.labels][data.point_instance]
         self._modes: dict[str, np.ndarray] = {
             "instance": self._instance_rgb,
@@ -225,9 +174,9 @@ class Viewer:
         }
         if data.rgb is not None:
             self._modes["scan colours"] = data.rgb
-        self._mode = "instance"
-        self._build_scene()
-        self._build_gui()
+        if self._mode not in self._modes:
+            self._mode = "instance"
+        self._counts = np.bincount(data.point_instance, minlength=data.n_instances + 1)
 
     # ------------------------------------------------------------------ scene
 
@@ -237,27 +186,35 @@ class Viewer:
         lo, hi = d.points.min(axis=0), d.points.max(axis=0)
         centre = (lo + hi) / 2
         extent = float(np.linalg.norm(hi - lo))
-        # Look down at the room from a raised corner, like the top-down quick look.
+        # Look down at the room from a raised corner, like the top-down quick look. Set
+        # once: a refresh leaves the camera (and this "Reset View" target) alone.
         srv.initial_camera.look_at = tuple(centre.tolist())
         srv.initial_camera.position = tuple(
             (centre + np.array([0.3, -0.42, 0.5]) * max(extent, 1.0)).tolist()
         )
-        self.cloud = srv.scene.add_point_cloud(
+        self._add_cloud()
+
+        @srv.scene.on_click()
+        def _(event: Any) -> None:
+            with self._lock:  # the data of one result, even while a refresh swaps it
+                d = self.data
+                idx = ray_pick(
+                    d.points, event.ray_origin, event.ray_direction, 1.5 * self.config.point_size
+                )
+                inst = int(d.point_instance[idx]) if idx >= 0 else 0
+                self.highlight((inst,) if inst > 0 else ())
+
+    def _add_cloud(self) -> None:
+        # The same name replaces the node in one message (points and colours of one
+        # result together); the camera is the browser's and is not touched.
+        self.cloud: Any = self.server.scene.add_point_cloud(
             "/scene",
-            points=d.points,
+            points=self.data.points,
             colors=self._colors(),
             point_size=self.config.point_size,
             precision="float32",
             point_shading="flat",
         )
-
-        @srv.scene.on_click()
-        def _(event: Any) -> None:
-            idx = ray_pick(
-                d.points, event.ray_origin, event.ray_direction, 1.5 * self.config.point_size
-            )
-            inst = int(d.point_instance[idx]) if idx >= 0 else 0
-            self.highlight((inst,) if inst > 0 else ())
 
     def _colors(self) -> np.ndarray:
         base = self._modes[self._mode]
@@ -270,11 +227,19 @@ class Viewer:
         return np.where(on[:, None], self._instance_rgb, dimmed)
 
     def highlight(self, ids: Sequence[int]) -> None:
-        """Highlight these instances (1-based ids; empty: show all)."""
+        """Highlight these instances (1-based ids; empty: show all; ids beyond the
+        result's instances are left out)."""
         with self._lock:
-            self.highlighted = tuple(int(i) for i in ids)
+            self._query = None
+            self._show(ids)
+
+    def _show(self, ids: Sequence[int]) -> None:
+        k = self.data.n_instances
+        # A click or query may have been computed on the result a refresh just replaced.
+        self.highlighted = tuple(int(i) for i in ids if 1 <= int(i) <= k)
+        if self.cloud is not None:  # None while a refresh builds the new one
             self.cloud.colors = self._colors()
-            self._selection.content = self._selection_text()
+        self._selection.content = self._selection_text()
 
     # ------------------------------------------------------------------ GUI
 
@@ -289,37 +254,46 @@ class Viewer:
             return "**Highlighted:** none (all instances shown)"
         return "**Highlighted:** " + ", ".join(self._instance_title(k) for k in self.highlighted)
 
-    def _build_gui(self) -> None:
-        d, gui, cfg = self.data, self.server.gui, self.config
-        self._counts = np.bincount(d.point_instance, minlength=d.n_instances + 1)
+    def _header_text(self) -> str:
+        d = self.data
         semantics = "with features" if d.features is not None else "no semantics"
-        gui.add_markdown(
-            f"**{d.scene}**: {d.n_instances} instances, {d.points.shape[0]:,} points ({semantics})"
+        frames = "" if d.frames is None else f", {d.frames} frames"
+        text = (
+            f"**{d.scene}**: {d.n_instances} instances, {d.points.shape[0]:,} points{frames} "
+            f"({semantics})"
         )
-        mode = gui.add_dropdown("Colour by", tuple(self._modes), initial_value=self._mode)
+        if self._follower is not None:
+            when = time.strftime("%H:%M:%S", time.localtime(self.loaded_at))
+            text += f"\n\nFollowing `{self._follower.out}`: " + (
+                f"refreshed at {when} ({self.refreshes} refreshes)"
+                if self.refreshes
+                else f"loaded at {when}, no refresh yet"
+            )
+        return text
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        self._header = gui.add_markdown(self._header_text())
+        self._mode_box: Any = gui.add_dropdown(
+            "Colour by", tuple(self._modes), initial_value=self._mode
+        )
+        mode = self._mode_box
 
         @mode.on_update
         def _(_: Any) -> None:
-            self._mode = str(mode.value)
-            self.highlight(self.highlighted)
+            with self._lock:
+                self._mode = str(mode.value) if mode.value in self._modes else "instance"
+                self._show(self.highlighted)
 
         self._selection = gui.add_markdown(self._selection_text())
         show_all = gui.add_button("Show all")
         show_all.on_click(lambda _: self.highlight(()))
 
         with gui.add_folder("Query"):
-            self.query_box = gui.add_text(
-                "Query", "", disabled=d.features is None, hint="e.g. office chair; Enter to search"
-            )
-            self.search = gui.add_button("Search", disabled=d.features is None)
-            self.top = gui.add_slider("Top", 1, max(1, min(20, d.n_instances)), 1,
-                                      min(cfg.top, max(1, d.n_instances)))  # fmt: skip
-            self.answer = gui.add_markdown(
-                "Type a text and press Search."
-                if d.features is not None
-                else "**Semantics missing**: instances.npz has no `features`; segment "
-                "with `--embedder packaged` (or `clip`) to query by text."
-            )
+            self.query_box = gui.add_text("Query", "", hint="e.g. office chair; Enter to search")
+            self.search = gui.add_button("Search")
+            self.top: Any = gui.add_slider("Top", 1, 1, 1, 1)  # range, value: _update_gui
+            self.answer = gui.add_markdown("")
 
         @self.query_box.on_update
         def _(_: Any) -> None:
@@ -330,14 +304,51 @@ class Viewer:
         def _(_: Any) -> None:
             self.run_query(self.query_box.value)
 
-        with gui.add_folder("Instances"):
-            self.buttons = []
-            for k in range(1, min(d.n_instances, cfg.max_buttons) + 1):
+        @self.top.on_update
+        def _(event: Any) -> None:
+            if event.client is not None:  # the user's choice, kept across refreshes
+                self._top_wanted = int(self.top.value)
+
+        self._instances = gui.add_folder("Instances")
+        self.buttons: list[Any] = []
+        self._more: Any = None
+        self._update_gui()
+
+    def _update_gui(self) -> None:
+        """Bring the panel to ``self.data`` (built once; a refresh changes it in place,
+        so the page keeps its layout and open folders)."""
+        d, gui, cfg = self.data, self.server.gui, self.config
+        self._header.content = self._header_text()
+        self._mode_box.options = tuple(self._modes)
+        self._mode_box.value = self._mode
+        self.query_box.disabled = self.search.disabled = d.features is None
+        top_max = max(1, min(20, d.n_instances))
+        self.top.max = top_max
+        self.top.value = min(self._top_wanted, top_max)
+        self.answer.content = (
+            "Type a text and press Search."
+            if d.features is not None
+            else "**Semantics missing**: instances.npz has no `features`; segment "
+            "with `--embedder packaged` (or `clip`) to query by text."
+        )
+        # Button k is instance k's, whichever result: relabel those kept, add or remove
+        # the difference (the click callbacks stay bound to their k).
+        shown = min(d.n_instances, cfg.max_buttons)
+        for b in self.buttons[shown:]:
+            b.remove()
+        del self.buttons[shown:]
+        for k, b in enumerate(self.buttons, 1):
+            b.label = self._instance_title(k)
+        if self._more is not None:
+            self._more.remove()
+            self._more = None
+        with self._instances:
+            for k in range(len(self.buttons) + 1, shown + 1):
                 b = gui.add_button(self._instance_title(k))
                 b.on_click(self._select(k))
                 self.buttons.append(b)
             if d.n_instances > cfg.max_buttons:
-                gui.add_markdown(
+                self._more = gui.add_markdown(
                     f"... and {d.n_instances - cfg.max_buttons} more (click them in the cloud)"
                 )
 
@@ -346,6 +357,41 @@ class Viewer:
             self.highlight((k,))
 
         return cb
+
+    # ------------------------------------------------------------------ refresh
+
+    def update(self, data: ViewData) -> None:
+        """Show ``data`` instead (a refreshed folder): the cloud and the panel follow it,
+        the camera stays. An active query is run again on the new instances; a highlight
+        stays if its ids all still exist, else it is cleared."""
+        with self._lock:
+            if data.embedder != self.data.embedder and self._embedder_arg is None:
+                self._embedder = None  # features of another embedder: made on next use
+            query, ids = self._query, self.highlighted
+            self.cloud = None  # replaced below, with the colours of the final highlight
+            self._set_data(data)
+            self.refreshes += 1
+            self.loaded_at = time.time()
+            try:
+                self._update_gui()
+                if not (query is not None and self.run_query(query)):
+                    keep = query is None and all(k <= data.n_instances for k in ids)
+                    self.highlight(ids if keep else ())
+            finally:  # whatever failed in the panel, the page shows the new cloud
+                self._add_cloud()
+
+    def follow(self, out: Path | str, since: Stamp | None = None) -> Follower[ViewData]:
+        """Show each refresh of ``out`` (:meth:`update`), polled every ``config.poll``
+        seconds on a background thread; ``since``: the ``summary.json`` stamp of the
+        result shown (None: read ``out`` again at the first poll)."""
+        if self._follower is not None:
+            self._follower.stop()
+        self._follower = Follower(
+            Path(out), load_result, self.update, interval=self.config.poll, since=since
+        )
+        with self._lock:
+            self._header.content = self._header_text()
+        return self._follower.start()
 
     # ------------------------------------------------------------------ query
 
@@ -377,31 +423,58 @@ class Viewer:
         missing or the text is empty.
         """
         text = text.strip()
-        if self.data.features is None or not text:
-            return []
-        try:
-            vec = np.asarray(self._get_embedder().embed_texts([text]), np.float32)[0]
-        except SceneError as err:
-            self.answer.content = f"**Query failed**: {err}"
-            return []
-        if vec.shape[0] != self.data.features.shape[1]:
-            self.answer.content = (
-                f"**Query failed**: the text embedding has {vec.shape[0]} dimensions, "
-                f"the instance features {self.data.features.shape[1]}"
+        with self._lock:  # rank and highlight on one result, even while refreshed
+            features = self.data.features
+            if features is None or not text:
+                return []
+            try:
+                vec = np.asarray(self._get_embedder().embed_texts([text]), np.float32)[0]
+            except SceneError as err:
+                self.answer.content = f"**Query failed**: {err}"
+                return []
+            if vec.shape[0] != features.shape[1]:
+                self.answer.content = (
+                    f"**Query failed**: the text embedding has {vec.shape[0]} dimensions, "
+                    f"the instance features {features.shape[1]}"
+                )
+                return []
+            ids, sims = rank(features, vec, int(self.top.value))
+            hits = list(zip(ids.tolist(), sims.tolist(), strict=True))
+            self.queries += 1
+            self.answer.content = f"**{text}**:\n\n" + "\n".join(
+                f"{i + 1}. {self._instance_title(k)} (similarity {s:.3f})"
+                for i, (k, s) in enumerate(hits)
             )
-            return []
-        ids, sims = rank(self.data.features, vec, int(self.top.value))
-        hits = list(zip(ids.tolist(), sims.tolist(), strict=True))
-        self.queries += 1
-        self.answer.content = f"**{text}**:\n\n" + "\n".join(
-            f"{i + 1}. {self._instance_title(k)} (similarity {s:.3f})"
-            for i, (k, s) in enumerate(hits)
-        )
-        self.highlight(ids.tolist())
-        return hits
+            self._show(ids.tolist())
+            self._query = text
+            return hits
 
     def close(self) -> None:
+        if self._follower is not None:
+            self._follower.stop()
         self.server.stop()
+
+
+def open_viewer(
+    out: Path | str,
+    config: ViewConfig | None = None,
+    embedder: TextEmbedder | None = None,
+    stop: threading.Event | None = None,
+) -> Viewer | None:
+    """A :class:`Viewer` of ``out``. With ``config.follow`` it waits for the folder's
+    first complete result (None when ``stop`` is set first) and follows its refreshes;
+    without, a missing or broken folder is the one-line SceneError of :func:`load_result`."""
+    cfg = config or ViewConfig()
+    out = Path(out)
+    if not cfg.follow:
+        return Viewer(load_result(out), cfg, embedder)
+    first: list[ViewData] = []
+    waiter = Follower(out, load_result, first.append, interval=cfg.poll)
+    if not waiter.wait_first(stop):
+        return None
+    viewer = Viewer(first[0], cfg, embedder)
+    viewer.follow(out, since=waiter.since).warned.update(waiter.warned)
+    return viewer
 
 
 def serve(
@@ -409,13 +482,17 @@ def serve(
     config: ViewConfig | None = None,
     embedder: TextEmbedder | None = None,
     ready: Callable[[Viewer], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> None:
-    """Load ``out``, start the viewer, call ``ready(viewer)``, and serve until Ctrl-C."""
-    viewer = Viewer(load_result(out), config, embedder)
-    if ready is not None:
-        ready(viewer)
+    """:func:`open_viewer`, call ``ready(viewer)``, and serve until Ctrl-C (or ``stop``)."""
+    stop = stop or threading.Event()
+    viewer = open_viewer(out, config, embedder, stop)
+    if viewer is None:
+        return
     try:
-        while True:
-            time.sleep(1.0)
+        if ready is not None:
+            ready(viewer)
+        while not stop.wait(1.0):
+            pass
     finally:
         viewer.close()
