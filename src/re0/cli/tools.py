@@ -141,16 +141,18 @@ def cmd_view(args: argparse.Namespace) -> int:
 
     def ready(viewer: Viewer) -> None:
         d = viewer.data
+        following = f", following {args.out}" if args.follow else ""
         print(
             f"re0 view: {d.scene} ({d.n_instances} instances) at http://127.0.0.1:{viewer.port}"
-            " (Ctrl-C stops)",
+            f"{following} (Ctrl-C stops)",
             flush=True,
         )
 
     import contextlib
 
+    config = ViewConfig(port=args.port, top=args.top, follow=args.follow, poll=args.poll)
     with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C is how a viewer ends
-        serve(args.out, ViewConfig(port=args.port, top=args.top), ready=ready)
+        serve(args.out, config, ready=ready)
     return 0
 
 
@@ -289,6 +291,14 @@ def add_parsers(sub: Any) -> None:
     s.add_argument("out", type=Path, help="output folder of re0 segment")
     s.add_argument("--port", type=int, default=ViewConfig.port, help=doc(ViewConfig, "port"))
     s.add_argument("--top", type=int, default=ViewConfig.top, help=doc(ViewConfig, "top"))
+    s.add_argument("--follow", action="store_true", help=doc(ViewConfig, "follow"))
+    s.add_argument(
+        "--poll",
+        type=float,
+        default=ViewConfig.poll,
+        metavar="SECONDS",
+        help=doc(ViewConfig, "poll"),
+    )
     s.set_defaults(func=cmd_view)
 
     s = sub.add_parser(
