@@ -363,3 +363,43 @@ def test_browser_renders_highlights_and_queries(
         assert summary["scene"] == "boxes"
     finally:
         viewer.close()
+
+
+def test_browser_keeps_the_camera_through_a_refresh(
+    tmp_path: Path, page_of: Callable[[int], object]
+) -> None:
+    out = write_result(tmp_path / "out")
+    viewer = Viewer(load_result(out), ViewConfig(port=_free_port(), point_size=0.05, poll=0.1))
+    try:
+        viewer.follow(out, since=summary_stamp(out))
+        page = page_of(viewer.port)
+        assert _wait(lambda: _colourful(_canvas(page)) > 0.02), "point cloud not rendered"
+        assert _wait(lambda: len(viewer.server.get_clients()) == 1)
+        client = next(iter(viewer.server.get_clients().values()))
+
+        def position() -> np.ndarray | None:
+            try:  # viser asserts until the browser has reported its camera
+                return np.array(client.camera.position)
+            except AssertionError:
+                return None
+
+        assert _wait(lambda: position() is not None), "the page never reported its camera"
+        reports: list[np.ndarray] = []
+        client.camera.on_update(lambda cam: reports.append(np.array(cam.position)))
+        # The user pans away from the initial view (set from here, as a drag would).
+        moved = np.array(client.camera.position) + [0.8, 0.6, 0.0]
+        client.camera.position = moved
+        assert _wait(lambda: any(np.allclose(r, moved, atol=1e-3) for r in reports))
+        before = _settled(page)
+        _keep(page, "follow_before")
+        n_reports = len(reports)
+
+        write_result(out, n=2)  # boxes 3 and 4 become floor: the picture changes
+        assert _wait(lambda: viewer.refreshes == 1), "the refresh was not noticed"
+        assert _wait(lambda: np.abs(_canvas(page) - before).mean() > 1.0), "not redrawn"
+        _settled(page)
+        _keep(page, "follow_after")
+        assert np.allclose(client.camera.position, moved, atol=1e-3), client.camera.position
+        assert all(np.allclose(r, moved, atol=1e-3) for r in reports[n_reports:])
+    finally:
+        viewer.close()

@@ -265,7 +265,7 @@ class Viewer:
         if self._follower is not None:
             when = time.strftime("%H:%M:%S", time.localtime(self.loaded_at))
             text += f"\n\nFollowing `{self._follower.out}`: " + (
-                f"refreshed at {when} ({self.refreshes} refreshes)"
+                f"refreshed at {when} ({self.refreshes} refresh{'es' * (self.refreshes > 1)})"
                 if self.refreshes
                 else f"loaded at {when}, no refresh yet"
             )
