@@ -20,6 +20,8 @@ __all__ = [
     "Result",
     "RunConfig",
     "Scene",
+    "SceneError",
+    "Segmenter",
     "embedder",
     "evaluate",
     "mask_provider",
@@ -33,6 +35,8 @@ __all__ = [
 _WHERE = {
     "Frame": "re0.scene.types",
     "Scene": "re0.scene.types",
+    "SceneError": "re0.scene.types",
+    "Segmenter": "re0.live",
     "Result": "re0.outputs",
     "read_result": "re0.outputs",
     "RunConfig": "re0.config",
@@ -48,10 +52,11 @@ _WHERE = {
 if TYPE_CHECKING:
     from re0.api import evaluate, open_scene, query
     from re0.config import RunConfig
+    from re0.live import Segmenter
     from re0.outputs import Result, read_result
     from re0.registry import embedder, mask_provider, scan_layout
     from re0.run import segment_scene
-    from re0.scene.types import Frame, Scene
+    from re0.scene.types import Frame, Scene, SceneError
 
 
 def __getattr__(name: str) -> Any:

@@ -28,6 +28,7 @@ from re0.lift.projection import ProjectionConfig
 from re0.lift.registration import RegistrationConfig
 from re0.lift.superpoints import SuperpointConfig
 from re0.lift.unions import UnionConfig
+from re0.live_config import LiveConfig
 from re0.masks.hygiene import HygieneConfig
 from re0.masks.providers import ClassicalConfig, NoiseConfig
 from re0.masks.sam import SamConfig
@@ -106,6 +107,7 @@ class RunConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     structure: StructureConfig = field(default_factory=StructureConfig)
     views: ViewsConfig = field(default_factory=ViewsConfig)
+    live: LiveConfig = field(default_factory=LiveConfig)
 
     def __post_init__(self) -> None:
         if self.method not in PRESETS:

@@ -117,13 +117,13 @@ def _batches(frames: Iterator[Frame], size: int) -> Iterator[list[Frame]]:
         yield batch
 
 
-def _predict(provider: MaskProvider, frames: list[Frame]) -> list[np.ndarray]:
+def predict(provider: MaskProvider, frames: list[Frame]) -> list[np.ndarray]:
     if len(frames) > 1:
         return list(provider.predict_batch(frames))
     return [provider(f) for f in frames]
 
 
-def _check_shapes(provider: MaskProvider, frames: list[Frame], labels: list[np.ndarray]) -> None:
+def check_shapes(provider: MaskProvider, frames: list[Frame], labels: list[np.ndarray]) -> None:
     """A provider's label images must match their frames' size."""
     for frame, lab in zip(frames, labels, strict=True):
         if lab.shape != frame.shape:
@@ -153,7 +153,7 @@ def predict_frames(scene: Scene, provider: MaskProvider) -> Iterator[tuple[Frame
     """Frames with their label images, in chunks the provider prefers."""
     size = max(1, int(provider.frames_per_encoder))
     for batch in _batches(scene.frames(), size):
-        yield from zip(batch, _predict(provider, batch), strict=True)
+        yield from zip(batch, predict(provider, batch), strict=True)
 
 
 #: Where a scene's superpoints came from (``SegmentResult.superpoints``).
@@ -236,7 +236,7 @@ def _smoothing(config: SuperpointConfig, source: str) -> SuperpointConfig:
     return config
 
 
-def _scene_grids(points: np.ndarray, cfg: RunConfig) -> tuple[PointGrid | None, PointGrid | None]:
+def scene_grids(points: np.ndarray, cfg: RunConfig) -> tuple[PointGrid | None, PointGrid | None]:
     """The cloud's cells for the fill and for the unions' contact test (None where that
     stage is off)."""
     fill = fill_grid(points, cfg.filter.fill_radius) if cfg.filter.fill_radius > 0 else None
@@ -264,9 +264,9 @@ def _cleaned_batches(
     ahead: list[_FrameJobs] | None = None
     for batch in _batches(_frames_timed(scene, seconds), batch_size):
         t0 = time.perf_counter()
-        label_images = _predict(provider, batch)
+        label_images = predict(provider, batch)
         seconds["masks"] += time.perf_counter() - t0
-        _check_shapes(provider, batch, label_images)
+        check_shapes(provider, batch, label_images)
         t0 = time.perf_counter()
         jobs = [
             (
@@ -284,7 +284,7 @@ def _cleaned_batches(
         yield ahead
 
 
-def _registration(
+def frame_registration(
     points: np.ndarray, config: RegistrationConfig, seconds: dict[str, float]
 ) -> Callable[[Frame], np.ndarray] | None:
     """The per-frame pose refinement (None when off): a KD-tree over the cloud, built
@@ -309,51 +309,97 @@ def _registration(
     return register
 
 
+@dataclass
+class FrameChange:
+    """What lifting one frame changed: the instances it created and those it grew, each
+    with the points that joined it in this frame (the ids of the running labelling;
+    the end stages renumber them)."""
+
+    frame: int
+    created: dict[int, np.ndarray]
+    grown: dict[int, np.ndarray]
+
+
+class FrameLifter:
+    """The per-frame 3D stages over a fixed cloud (section 3.2: projection, Alg. 1's
+    alignment against the running labels, Eq. 2's votes), one frame at a time: what
+    :func:`segment`'s frame loop and :class:`re0.live.Segmenter` both run.
+
+    Attributes
+    ----------
+    votes : VoteTable
+    observations : list of FrameObservation
+        One sparse observation per lifted frame, in order.
+    next_id : int
+        The next unused instance id.
+    """
+
+    def __init__(self, points: np.ndarray, cfg: RunConfig, seconds: dict[str, float]) -> None:
+        self.points = points
+        self.cfg = cfg
+        self.seconds = seconds
+        self.votes = VoteTable(points.shape[0])
+        self.observations: list[FrameObservation] = []
+        self.next_id = 1
+
+    def lift(self, frame: Frame, labels: np.ndarray, pose: np.ndarray) -> FrameChange:
+        """Project ``frame``'s cleaned label image with ``pose``, align and vote."""
+        cfg, votes = self.cfg, self.votes
+        t0 = time.perf_counter()
+        proj = project(self.points, pose, frame.intrinsics, frame.depth, cfg.projection)
+        mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
+        t1 = time.perf_counter()
+        first_new = self.next_id
+        was = votes.labels[proj.index]
+        aligned, self.next_id = align(was, mask, self.next_id, cfg.align, votes.best[proj.index])
+        votes.add(proj.index, aligned)
+        t2 = time.perf_counter()
+        self.seconds["project"] += t1 - t0
+        self.seconds["align"] += t2 - t1
+        camera = np.asarray(pose[:3, 3], dtype=np.float64)
+        up = -np.asarray(pose[:3, 1], dtype=np.float64)
+        pos = len(self.observations)
+        self.observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera, up))
+        return _change(frame.index, proj.index, was, votes.labels[proj.index], first_new)
+
+
+def _change(
+    frame: int, index: np.ndarray, was: np.ndarray, now: np.ndarray, first_new: int
+) -> FrameChange:
+    """The instances whose points grew in one frame, split into new and existing ones."""
+    joined = (now != was) & (now > 0)
+    pts, ids = index[joined], now[joined]
+    order = np.argsort(ids, kind="stable")
+    pts, ids = pts[order], ids[order]
+    uniq, starts = np.unique(ids, return_index=True)
+    groups = np.split(pts, starts[1:]) if uniq.size else []
+    created = {int(i): g for i, g in zip(uniq, groups, strict=True) if i >= first_new}
+    grown = {int(i): g for i, g in zip(uniq, groups, strict=True) if i < first_new}
+    return FrameChange(frame, created, grown)
+
+
 def _frame_loop(
     scene: Scene,
     provider: MaskProvider,
-    points: np.ndarray,
-    cfg: RunConfig,
-    votes: VoteTable,
-    observations: list[FrameObservation],
-    seconds: dict[str, float],
+    lifter: FrameLifter,
     bar: Any,
     poses: PoseBoard | None = None,
-) -> int:
-    """Stream the frames: masks, projection, alignment and votes; returns the next id.
-
-    Appends one sparse observation per frame to ``observations``, adds stage times
-    to ``seconds`` and posts each refined pose to ``poses``.
-    """
-    next_id = 1
-    pos = 0
+) -> None:
+    """Stream the frames: masks, projection, alignment and votes (``lifter``), posting
+    each refined pose to ``poses``."""
+    cfg, seconds = lifter.cfg, lifter.seconds
     # Mask hygiene runs on a second thread while this one projects and aligns (on two
     # cores it hides most of its cost).
-    register = _registration(points, cfg.registration, seconds)
+    register = frame_registration(lifter.points, cfg.registration, seconds)
     with ThreadPoolExecutor(max_workers=1) as hygiene:
         for batch in _cleaned_batches(scene, provider, cfg, seconds, hygiene, register):
             for frame, job, pose_job in batch:
-                t0 = time.perf_counter()
                 labels = job.result()
                 pose = frame.pose if pose_job is None else pose_job.result()
                 if poses is not None:
                     poses.post(frame.index, pose)
-                proj = project(points, pose, frame.intrinsics, frame.depth, cfg.projection)
-                mask = labels[proj.pixel[:, 0], proj.pixel[:, 1]].astype(np.int32)
-                t1 = time.perf_counter()
-                aligned, next_id = align(
-                    votes.labels[proj.index], mask, next_id, cfg.align, votes.best[proj.index]
-                )
-                votes.add(proj.index, aligned)
-                t2 = time.perf_counter()
-                seconds["project"] += t1 - t0
-                seconds["align"] += t2 - t1
-                camera = np.asarray(pose[:3, 3], dtype=np.float64)
-                up = -np.asarray(pose[:3, 1], dtype=np.float64)
-                observations.append(FrameObservation(pos, proj.index, mask, proj.pixel, camera, up))
-                pos += 1
+                lifter.lift(frame, labels, pose)
                 bar.update(1)
-    return next_id
 
 
 def segment(
@@ -375,12 +421,9 @@ def segment(
         Show a progress bar (None: only on a terminal).
     """
     cfg = config or RunConfig()
-    # "register" is an opt-in stage: reported only when it runs.
-    stages = [k for k in LIFT_STAGES if k != "register" or cfg.registration.enabled]
-    seconds = dict.fromkeys(("read", "masks", *stages), 0.0)
+    seconds = new_seconds(cfg)
     points = np.ascontiguousarray(scene.points, dtype=np.float32)
-    votes = VoteTable(scene.n_points)
-    observations: list[FrameObservation] = []
+    lifter = FrameLifter(points, cfg, seconds)
     bar = tqdm(
         total=len(scene.frame_ids),
         desc=f"{scene.name}: frames",
@@ -400,20 +443,48 @@ def segment(
         pending = pool.submit(scene_superpoints, scene, points, cfg.superpoints, board)
         # The fill's and the unions' point grids, also of the cloud alone (one pass of
         # floor / ravel each, 20-30 ms on scene0378_00), queue behind them.
-        grids = pool.submit(_scene_grids, points, cfg)
+        grids = pool.submit(scene_grids, points, cfg)
         try:
-            next_id = _frame_loop(
-                scene, provider, points, cfg, votes, observations, seconds, bar, board
-            )
+            _frame_loop(scene, provider, lifter, bar, board)
         finally:  # never leave the superpoint thread waiting (the pool's exit joins it)
             if board is not None:
                 board.close()
         t0 = time.perf_counter()
         segments, superpoint_source = pending.result()
         seconds["superpoints"] += time.perf_counter() - t0
-        smoothing = _smoothing(cfg.superpoints, superpoint_source)
         fill_cells, contact_cells = grids.result()
     bar.close()
+    counts = {"frames": len(scene.frame_ids), "frames_skipped": len(scene.skipped)}
+    return end_stages(
+        lifter,
+        (segments, superpoint_source),
+        (fill_cells, contact_cells),
+        list(scene.frame_ids),
+        counts,
+    )
+
+
+def new_seconds(cfg: RunConfig) -> dict[str, float]:
+    """The stage timer of a run, every stage at 0 ("register" only when it runs)."""
+    stages = [k for k in LIFT_STAGES if k != "register" or cfg.registration.enabled]
+    return dict.fromkeys(("read", "masks", *stages), 0.0)
+
+
+def end_stages(
+    lifter: FrameLifter,
+    superpoints: tuple[np.ndarray | None, str],
+    grids: tuple[PointGrid | None, PointGrid | None],
+    frame_ids: list[int],
+    counts: dict[str, int],
+) -> SegmentResult:
+    """The stages that wait for the last frame (section 3.3 and re0's additions): the
+    further alignment passes, the superpoint smoothing, the merge, the planes, the
+    filter and fill, the scores and the unions. ``lifter`` is left as it was."""
+    cfg, seconds, points = lifter.cfg, lifter.seconds, lifter.points
+    votes, next_id, observations = lifter.votes, lifter.next_id, lifter.observations
+    segments, superpoint_source = superpoints
+    smoothing = _smoothing(cfg.superpoints, superpoint_source)
+    fill_cells, contact_cells = grids
 
     t0 = time.perf_counter()
     for _ in range(cfg.align.passes - 1):
@@ -474,9 +545,8 @@ def segment(
     seconds["unions"] = time.perf_counter() - t0
 
     counts = {
-        "frames": len(scene.frame_ids),
-        "frames_skipped": len(scene.skipped),
-        "points": scene.n_points,
+        **counts,
+        "points": int(points.shape[0]),
         "instances_aligned": n_before,
         "instances_merged": int(unique_ids(merged[merged > 0]).size),
         "instances": int(scores.size),
@@ -493,7 +563,7 @@ def segment(
         point_instance=point_instance,
         scores=scores,
         observations=observations,
-        frame_ids=list(scene.frame_ids),
+        frame_ids=list(frame_ids),
         seconds=seconds,
         counts=counts,
         unions=unions,

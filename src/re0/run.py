@@ -188,11 +188,8 @@ def segment_scene(
     >>> result.point_instance.shape  # doctest: +SKIP
     (237360,)
     """
-    from re0.lift.unions import union_scores
     from re0.masks.cache import CachedProvider
     from re0.masks.providers import default_masks, make_provider, provider_spec
-    from re0.outputs import write_segmentation
-    from re0.pictures import camera_views
     from re0.pipeline import segment
     from re0.semantics.labels import make_vocab
 
@@ -225,10 +222,41 @@ def segment_scene(
     result = segment(scene, provider, cfg, progress=False if quiet else None)
     if isinstance(provider, CachedProvider):
         result.counts["masks_from_cache"] = provider.hits
-    labels, confidence, arrays, sem_info, sem_s = _semantics(scene, result, cfg, embedder, vocab)
-    seconds = {"open": open_s, **check_s, **result.seconds, **sem_s}
+    seconds = {"open": open_s, **check_s}
     if embedder is not None:
         seconds["embedder_load"] = load_s
+    return write_run(
+        out, scene, result, cfg, given, spec,
+        embedder=embedder, vocab=vocab, seconds=seconds, pose_offset=pose_offset,
+        fingerprint=fingerprint,
+    )  # fmt: skip
+
+
+def write_run(
+    out: Path,
+    scene: Scene,
+    result: Any,
+    cfg: RunConfig,
+    given: RunConfig,
+    spec: str,
+    *,
+    embedder: Any,
+    vocab: Any,
+    seconds: dict[str, float],
+    pose_offset: dict[str, Any] | None = None,
+    fingerprint: str | None = None,
+    views: bool = True,
+) -> Result:
+    """After the 3D stages (``result``, a :class:`re0.pipeline.SegmentResult` of
+    ``scene``): the semantics (with ``embedder``), the pictures (camera views unless
+    ``views`` is False) and every output file, written atomically into ``out``.
+    ``given`` is the config as the caller gave it (recorded in the summary, replayed by
+    ``--config``), ``cfg`` the one the run used; ``seconds`` the stages run before."""
+    from re0.lift.unions import union_scores
+    from re0.outputs import write_segmentation
+    from re0.pictures import camera_views
+
+    labels, confidence, arrays, sem_info, sem_s = _semantics(scene, result, cfg, embedder, vocab)
     cloud_path = getattr(scene, "cloud_path", None)
     summary = Summary(
         re0_version=__version__,
@@ -239,7 +267,7 @@ def segment_scene(
         masks=spec,
         counts=result.counts,
         superpoints=result.superpoints,
-        seconds=seconds,
+        seconds=_ordered_seconds(seconds, result.seconds, sem_s),
         config=given.to_dict(),
         skipped_frames={str(k): v for k, v in scene.skipped.items()},
         fingerprint=fingerprint,
@@ -248,15 +276,17 @@ def segment_scene(
         pose_offset=pose_offset,
     )
     names = np.zeros(result.n_instances) if labels is None else labels
-    views = camera_views(
-        scene,
-        result.point_instance,
-        result.frame_ids,
-        instance_names(names, summary.instances),
-        cfg.projection,
-        cfg.views,
-        result.observations,
-    )
+    sheet = None
+    if views:
+        sheet = camera_views(
+            scene,
+            result.point_instance,
+            result.frame_ids,
+            instance_names(names, summary.instances),
+            cfg.projection,
+            cfg.views,
+            result.observations,
+        )
     write_segmentation(
         out,
         scene.name,
@@ -273,6 +303,16 @@ def segment_scene(
         union_scores=union_scores(
             result.unions, confidence, cfg.unions.score_factor, result.union_weights
         ),
-        views=views,
+        views=sheet,
     )
     return read_result(out)
+
+
+def _ordered_seconds(
+    before: dict[str, float], stages: dict[str, float], semantics: dict[str, float]
+) -> dict[str, float]:
+    """The summary's seconds in the order they always had: open, the pose check, the
+    stages, the semantics, then the embedder's load."""
+    load = {k: v for k, v in before.items() if k == "embedder_load"}
+    first = {k: v for k, v in before.items() if k != "embedder_load"}
+    return {**first, **stages, **semantics, **load}
