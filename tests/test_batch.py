@@ -1,20 +1,26 @@
-"""re0 batch (Ray, resumable, isolated failures), SIGKILL-and-rerun, determinism."""
+"""re0 batch (Ray, resumable, isolated failures, the batch table, a lost worker),
+SIGKILL-and-rerun, determinism."""
 
 from __future__ import annotations
 
 import filecmp
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
 
+from re0.batch import BatchConfig, SceneStatus, format_status, run_batch
 from re0.cli import main
+from re0.config import RunConfig
 from re0.scene.synth import SynthConfig, write_scene
 
 SMALL = {"frames": 60, "color_size": (120, 160), "depth_size": (60, 80)}
@@ -49,6 +55,12 @@ def test_batch_isolates_failures_then_skips_finished(
     assert main(argv) == 1  # one scene failed
     text = capsys.readouterr().out
     assert "broken" in text and "depth/30.png" in text and "3 computed" in text
+    # The batch table, a line per scene as it finished, with the Ray node that ran it.
+    table = [json.loads(line) for line in (out / "batch.jsonl").read_text().splitlines()]
+    assert sorted(r["scene"] for r in table) == ["broken", "room1", "room2", "room3"]
+    assert {r["status"] for r in table} == {"done", "failed"}
+    assert all(re.fullmatch(r".+:[0-9a-f]{12}", r["node"]) for r in table), table
+    assert table[0]["node"] in text and "node" in text.splitlines()[0]
     ev = json.loads((out / "eval.json").read_text())
     assert sorted(ev["per_scene"]) == ["room1", "room2", "room3"]
     assert ev["AP50"] > 0.8
@@ -66,6 +78,8 @@ def test_one_worker_and_two_give_identical_bytes(root: Path, tmp_path: Path) -> 
         os.symlink(root / s, good / s)
     assert main(["batch", str(good), "--out", str(tmp_path / "a"), "--workers", "1", *SEG]) == 0
     assert main(["batch", str(good), "--out", str(tmp_path / "b"), "--workers", "2", *SEG]) == 0
+    table = (tmp_path / "a" / "batch.jsonl").read_text().splitlines()
+    assert [json.loads(line)["node"] for line in table] == ["local", "local"]
     for s in ("room1", "room2"):
         for fa in _outputs(tmp_path / "a" / s, s):
             fb = tmp_path / "b" / s / fa.relative_to(tmp_path / "a" / s)
@@ -98,3 +112,44 @@ def test_sigkill_at_any_point_then_rerun_gives_identical_outputs(
         for f in _outputs(ref, "room2"):
             assert filecmp.cmp(f, out / f.relative_to(ref), shallow=False), f.name
         assert not [p for p in out.iterdir() if p.name.startswith(".re0-")]
+
+
+def test_a_scene_lost_with_its_worker_is_reported_under_its_own_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ray raises for a task whose worker died more often than it retries: the scene
+    keeps its name in the table (it was "?"). Ray's calls are stood in for, so that no
+    worker has to be killed four times over."""
+    import ray.exceptions
+
+    names = ["a", "b", "c"]
+    options: dict[str, Any] = {}
+
+    def remote(**opts: Any) -> Any:
+        options.update(opts)
+        return lambda fn: SimpleNamespace(remote=lambda scene, out, config: scene.name)
+
+    def get(ref: str) -> SceneStatus:
+        if ref == "b":
+            raise ray.exceptions.WorkerCrashedError()
+        return SceneStatus(ref, "done", node="host:0123456789ab")
+
+    fake = SimpleNamespace(
+        remote=remote,
+        wait=lambda pending, num_returns: (pending[:1], pending[1:]),
+        get=get,
+        shutdown=lambda: None,
+        exceptions=ray.exceptions,
+    )
+    monkeypatch.setattr("re0.batch._ray_init", lambda cfg, workers: fake)
+    scenes = [tmp_path / n for n in names]
+    cfg = BatchConfig(ray_address="stand-in:1")  # a cluster's: no watchdog either
+    results = run_batch(scenes, tmp_path / "out", RunConfig(), cfg)
+    assert options["max_retries"] >= 2  # Ray runs a scene again after its worker died
+    assert [r.scene for r in results] == names
+    lost = results[1]
+    assert lost.status == "failed" and lost.node == "" and "WorkerCrashedError" in lost.error
+    lines = (tmp_path / "out" / "batch.jsonl").read_text().splitlines()
+    assert [json.loads(line)["scene"] for line in lines] == names
+    table = format_status(results)
+    assert "host:0123456789ab" in table and re.search(r"^b +failed .* - +lost", table, re.M)

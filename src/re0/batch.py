@@ -9,6 +9,11 @@ skipped: its status is ``cached`` and it costs no computation. Masks of model-ba
 providers come from the on-disk mask cache, so a rerun after a crash recomputes only
 the 3D stages of the scenes that had not finished. Outputs are committed atomically per
 scene (``re0.outputs``), so a killed run leaves every scene either done or untouched.
+
+The table of finished scenes grows in ``OUTROOT/batch.jsonl``, one line per scene as it
+finishes, with the node it ran on. A scene whose worker process or node dies is run
+again by Ray on a node still up (:data:`SYSTEM_RETRIES`); one lost every time is reported
+failed under its own name.
 """
 
 from __future__ import annotations
@@ -16,10 +21,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 from re0 import __version__
 from re0.config import RunConfig
@@ -27,6 +33,13 @@ from re0.scene.types import SceneError
 
 if TYPE_CHECKING:
     from re0.filehash import HashCache
+
+SYSTEM_RETRIES = 3
+"""Times Ray runs a scene again after its worker process or node died (OOM killer, a node
+lost); an error of the scene itself is caught in :func:`process_scene` and never retried."""
+
+TABLE = "batch.jsonl"
+"""The batch table under OUTROOT: one JSON line (:class:`SceneStatus`) per finished scene."""
 
 
 @dataclass
@@ -55,6 +68,9 @@ class SceneStatus:
     instances: int = 0
     error: str = ""
     out: str = ""
+    node: str = "local"
+    """Where it ran: ``<hostname>:<first 12 hex digits of the Ray node id>`` for a Ray
+    task, ``local`` in this process, ``""`` for a scene no node returned (lost)."""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -184,6 +200,16 @@ def process_scene(scene_dir: Path, out: Path, config: RunConfig) -> SceneStatus:
         )
 
 
+def _scene_task(scene_dir: Path, out: Path, config: RunConfig) -> SceneStatus:
+    """:func:`process_scene` as a Ray task: its status names the node that ran it."""
+    import ray
+
+    status = process_scene(scene_dir, out, config)
+    node_id = ray.get_runtime_context().get_node_id()
+    status.node = f"{socket.gethostname()}:{node_id[:12]}"
+    return status
+
+
 def _ray_init(cfg: BatchConfig, workers: int) -> Any:
     import ray
 
@@ -195,6 +221,10 @@ def _ray_init(cfg: BatchConfig, workers: int) -> Any:
             total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
             store = int(min(2 * 2**30, max(100 * 2**20, 0.1 * total)))
         ray.init(
+            # "local": a new instance even where RAY_ADDRESS or a `ray start` on this
+            # machine (its /tmp/ray/ray_current_cluster) names a cluster; joining one is
+            # what --ray-address is for (ray.init refuses num_cpus for an existing one).
+            address="local",
             num_cpus=workers,
             object_store_memory=store,
             include_dashboard=False,
@@ -202,6 +232,49 @@ def _ray_init(cfg: BatchConfig, workers: int) -> Any:
             configure_logging=False,
         )
     return ray
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return f"{type(err).__name__}: {text.splitlines()[0] if text else ''}".rstrip(": ")
+
+
+def _run_ray(
+    scenes: list[Path],
+    out_root: Path,
+    config: RunConfig,
+    cfg: BatchConfig,
+    workers: int,
+    record: Any,
+) -> None:
+    """The scenes as Ray tasks; ``record(status)`` as each finishes."""
+    ray = _ray_init(cfg, workers)
+    try:
+        # max_retries: Ray runs the task again after its worker or node died, on a
+        # node still up; retry_exceptions stays off, so an exception (none escapes
+        # process_scene) is not retried. A retry finds the first attempt's staging
+        # folders and removes them (re0.outputs), or its committed outputs (cached).
+        task = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(_scene_task)
+        scene_of = {task.remote(s, out_root / s.name, config): s.name for s in scenes}
+        pending = list(scene_of)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                try:
+                    status = ray.get(ref)
+                except ray.exceptions.RayTaskError as err:
+                    status = SceneStatus(scene_of[ref], "failed", error=_first_line(err))
+                except Exception as err:  # noqa: BLE001 - its worker died every time
+                    status = SceneStatus(
+                        scene_of[ref],
+                        "failed",
+                        error=f"lost: its worker or node died {SYSTEM_RETRIES + 1} times "
+                        f"({_first_line(err)})",
+                        node="",
+                    )
+                record(status)
+    finally:
+        ray.shutdown()
 
 
 def run_batch(
@@ -213,12 +286,15 @@ def run_batch(
 ) -> list[SceneStatus]:
     """Process scenes as Ray tasks (or in this process when one worker suffices).
 
-    ``progress(done, running, failed, total)`` is called whenever a scene finishes.
+    ``progress(done, running, failed, total)`` is called whenever a scene finishes, after
+    its line is written to ``out_root/batch.jsonl`` (:data:`TABLE`, rewritten by every
+    run). Returns the statuses in the order of ``scenes``.
     """
     workers = cfg.workers or os.cpu_count() or 1
     workers = min(workers, len(scenes)) if not cfg.ray_address else workers
     results: list[SceneStatus] = []
     total = len(scenes)
+    out_root.mkdir(parents=True, exist_ok=True)
 
     def report() -> None:
         if progress is not None:
@@ -226,39 +302,46 @@ def run_batch(
             running = min(workers, total - len(results))
             progress(len(results) - failed, running, failed, total)
 
-    if workers <= 1 and not cfg.ray_address:
-        for s in scenes:
-            results.append(process_scene(s, out_root / s.name, config))
-            report()
-        return results
+    with open(out_root / TABLE, "w", encoding="utf-8") as table:
 
-    ray = _ray_init(cfg, workers)
-    try:
-        task = ray.remote(num_cpus=1, max_retries=0)(process_scene)
-        pending = [task.remote(s, out_root / s.name, config) for s in scenes]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for ref in ready:
-                try:
-                    results.append(ray.get(ref))
-                except Exception as err:  # noqa: BLE001 - a worker died (OOM, kill)
-                    results.append(SceneStatus("?", "failed", error=f"worker lost: {err}"))
+        def record(status: SceneStatus) -> None:
+            results.append(status)
+            _append_line(table, status)
             report()
-    finally:
-        ray.shutdown()
+
+        if workers <= 1 and not cfg.ray_address:
+            for s in scenes:
+                record(process_scene(s, out_root / s.name, config))
+        else:
+            _run_ray(scenes, out_root, config, cfg, workers, record)
     order = {s.name: i for i, s in enumerate(scenes)}
     return sorted(results, key=lambda r: order.get(r.scene, len(order)))
 
 
+def _append_line(table: TextIO, status: SceneStatus) -> None:
+    # Flushed and synced as each scene finishes, so that the table can be watched, from
+    # another node of a shared file system too, and lists every finished scene after a
+    # crash of this process.
+    table.write(json.dumps(asdict(status), default=str) + "\n")
+    table.flush()
+    os.fsync(table.fileno())
+
+
 def format_status(results: list[SceneStatus]) -> str:
-    """A table of scenes with their status, instances, seconds and errors."""
-    lines = [f"{'scene':<24}{'status':<8}{'instances':>10}{'seconds':>9}  error"]
-    lines.append("-" * 60)
+    """A table of scenes with their status, instances, seconds, node and errors."""
+    width = max([len("node"), *(len(r.node or "-") for r in results)])
+    head = f"{'scene':<24}{'status':<8}{'instances':>10}{'seconds':>9}  {'node':<{width}}  error"
+    lines = [head, "-" * max(60, len(head))]
     for r in results:
-        lines.append(f"{r.scene:<24}{r.status:<8}{r.instances:>10d}{r.seconds:>9.1f}  {r.error}")
+        lines.append(
+            f"{r.scene:<24}{r.status:<8}{r.instances:>10d}{r.seconds:>9.1f}  "
+            f"{r.node or '-':<{width}}  {r.error}".rstrip()
+        )
     n = {s: sum(r.status == s for r in results) for s in ("done", "cached", "failed")}
+    nodes = sorted({r.node for r in results if r.node})
     lines.append(
         f"{len(results)} scenes: {n['done']} computed, {n['cached']} cached (unchanged "
         f"inputs and options: nothing recomputed), {n['failed']} failed"
+        + (f"; on {len(nodes)} nodes" if len(nodes) > 1 else "")
     )
     return "\n".join(lines)
