@@ -1,9 +1,10 @@
-"""re0 batch (Ray, resumable, isolated failures, the batch table, a lost worker),
-SIGKILL-and-rerun, determinism."""
+"""re0 batch (Ray, resumable, isolated failures, the batch table), SIGKILL-and-rerun,
+determinism, no Ray process left by a killed run. On a cluster: test_batch_cluster.py."""
 
 from __future__ import annotations
 
 import filecmp
+import importlib
 import json
 import os
 import re
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from re0.batch import BatchConfig, SceneStatus, format_status, run_batch
+from re0.batch import BatchConfig, SceneStatus, format_status, run_batch, stop_processes
 from re0.cli import main
 from re0.config import RunConfig
 from re0.scene.synth import SynthConfig, write_scene
@@ -153,3 +154,92 @@ def test_a_scene_lost_with_its_worker_is_reported_under_its_own_name(
     assert [json.loads(line)["scene"] for line in lines] == names
     table = format_status(results)
     assert "host:0123456789ab" in table and re.search(r"^b +failed .* - +lost", table, re.M)
+
+
+def _psutil() -> Any:
+    """psutil, as Ray ships it: importing Ray puts it on sys.path."""
+    import ray  # noqa: F401
+
+    return importlib.import_module("psutil")
+
+
+def _proc_title(p: Any) -> str:
+    try:
+        return " ".join(p.cmdline())
+    except Exception:  # noqa: BLE001 - gone or a zombie: no title
+        return ""
+
+
+def test_sigkill_of_batch_leaves_no_ray_process_of_its_run(root: Path, tmp_path: Path) -> None:
+    """Ray's agents outlived a SIGKILLed re0 batch by about a minute; its watchdog now
+    stops every process of the run's Ray instance within seconds."""
+    psutil = _psutil()
+    many = tmp_path / "many"
+    many.mkdir()
+    for k in range(6):  # enough work that the run is still going when it is killed
+        os.symlink(root / f"room{k % 3 + 1}", many / f"scene{k}")
+    cmd = [sys.executable, "-m", "re0.cli", "batch", str(many), "--out", str(tmp_path / "out"),
+           "--workers", "2", *SEG_3D]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        # Ray names the session folder after the driver's pid: session_<date>_<time>_<pid>.
+        session = re.compile(rf"session_[0-9_-]+_{proc.pid}(?![0-9])")
+        run = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 90
+        tree: list[Any] = []
+        # Up: a scene of this run running in a Ray worker (a descendant of the run).
+        while not any(_proc_title(p).startswith("ray::_scene_task") for p in tree):
+            assert proc.poll() is None, "re0 batch ended before Ray was up"
+            assert time.monotonic() < deadline, "no scene started within 90 s"
+            time.sleep(0.1)
+            tree = run.children(recursive=True)
+        names = {session.search(_proc_title(p)) for p in tree} - {None}
+        assert names, "no process names the run's Ray session"
+        name = next(iter(names)).group()  # type: ignore[union-attr]
+        proc.kill()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+    def running(p: Any) -> bool:
+        try:
+            return bool(p.is_running() and p.status() != psutil.STATUS_ZOMBIE)
+        except psutil.Error:  # gone while asked
+            return False
+
+    def left() -> list[str]:
+        # What the run had started (the agents and workers included, whose titles do not
+        # name the session), and anything naming its session.
+        alive = [p for p in tree if running(p)]
+        alive += [p for p in psutil.process_iter() if name in _proc_title(p) and running(p)]
+        return sorted({f"{p.pid} {_proc_title(p)[:80]}" for p in alive})
+
+    deadline = time.monotonic() + 10
+    while left() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not left()
+
+
+def test_stop_processes_touches_only_its_own_run() -> None:
+    """The watchdog's sweep goes by the run's token: a process of another run (another
+    token, or one that merely starts alike) is left alone."""
+    psutil = _psutil()
+
+    def sleeper(token: str) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(["sleep", "60"], env={**os.environ, "RE0_BATCH_RAY": token})
+
+    mine, other, alike = sleeper("1-aa"), sleeper("2-bb"), sleeper("1-aa0")
+    try:
+        deadline = time.monotonic() + 10  # until the sleeps have exec'd (their environ)
+        while not all(psutil.Process(p.pid).name() == "sleep" for p in (mine, other, alike)):
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        assert stop_processes(set(), "1-aa") == 1
+        mine.wait(timeout=10)  # reaped already by the sweep's wait: no status to read
+        assert other.poll() is None and alike.poll() is None
+    finally:
+        for p in (mine, other, alike):
+            p.kill()
+            p.wait()

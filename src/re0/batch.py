@@ -13,25 +13,34 @@ scene (``re0.outputs``), so a killed run leaves every scene either done or untou
 The table of finished scenes grows in ``OUTROOT/batch.jsonl``, one line per scene as it
 finishes, with the node it ran on. A scene whose worker process or node dies is run
 again by Ray on a node still up (:data:`SYSTEM_RETRIES`); one lost every time is reported
-failed under its own name.
+failed under its own name. A local Ray instance is watched by a small process
+(:func:`_watchdog`) that stops every process of that instance when ``re0 batch`` dies
+without shutting Ray down (SIGKILL), which Ray's own agents would outlive by a minute.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import importlib.util
 import json
 import os
+import secrets
 import socket
+import subprocess
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 from re0 import __version__
-from re0.config import RunConfig
-from re0.scene.types import SceneError
 
+# The watchdog runs this module in a fresh interpreter; module-level imports stay in the
+# standard library so that it starts in milliseconds, without numpy (re0.config and
+# re0.scene.types load it): they are imported where they are used.
 if TYPE_CHECKING:
+    from re0.config import RunConfig
     from re0.filehash import HashCache
 
 SYSTEM_RETRIES = 3
@@ -40,6 +49,10 @@ lost); an error of the scene itself is caught in :func:`process_scene` and never
 
 TABLE = "batch.jsonl"
 """The batch table under OUTROOT: one JSON line (:class:`SceneStatus`) per finished scene."""
+
+_TOKEN_VAR = "RE0_BATCH_RAY"
+"""Environment variable that marks the processes of one run's local Ray instance
+(:func:`stop_processes`)."""
 
 
 @dataclass
@@ -81,6 +94,7 @@ def find_scenes(root: Path, fmt: str = "auto") -> list[Path]:
     A folder of another kind (``gt/``, notes) is not a scene and is left out silently.
     """
     from re0.scene.readers import detect_format
+    from re0.scene.types import SceneError
 
     if not root.is_dir():
         raise SceneError(f"{root}: not a folder")
@@ -167,6 +181,7 @@ def fingerprint(scene_dir: Path, config: RunConfig, hashes: HashCache | None = N
 def _is_done(out: Path, fp: str) -> int | None:
     """The instance count of a finished scene whose fingerprint is ``fp``, else None."""
     from re0.outputs import read_summary
+    from re0.scene.types import SceneError
 
     try:
         summary = read_summary(out)
@@ -182,6 +197,7 @@ def _is_done(out: Path, fp: str) -> int | None:
 def process_scene(scene_dir: Path, out: Path, config: RunConfig) -> SceneStatus:
     """Segment one scene (or find it done); never raises for a bad scene."""
     from re0.run import segment_scene
+    from re0.scene.types import SceneError
 
     name = scene_dir.name
     t0 = time.perf_counter()
@@ -234,6 +250,165 @@ def _ray_init(cfg: BatchConfig, workers: int) -> Any:
     return ray
 
 
+class _Watchdog:
+    """Stops this run's local Ray instance when this process dies without shutting it
+    down (SIGKILL, a crash), which Ray's dashboard and runtime-env agents would outlive by
+    about a minute: the GCS and raylet die with this process (Ray sets them to), the
+    agents are the raylet's children and only notice later.
+
+    A child process (:func:`_watchdog`) reads a pipe from this one until EOF, which the
+    kernel delivers however this process ends; :meth:`close`, after ``ray.shutdown()``,
+    writes ``done`` first, so only a death without it stops anything. Off POSIX, or
+    without psutil (Ray ships it), there is no watchdog and Ray's own clean-up applies."""
+
+    def __init__(self) -> None:
+        self.token = f"{os.getpid()}-{secrets.token_hex(8)}"
+        self._previous = os.environ.get(_TOKEN_VAR)
+        self.proc: subprocess.Popen[bytes] | None = None
+        if os.name != "posix":
+            return
+        import ray  # noqa: F401 - first: it puts the psutil it ships on sys.path
+
+        if importlib.util.find_spec("psutil") is None:
+            return
+        env = {k: v for k, v in os.environ.items() if k != _TOKEN_VAR}
+        # The modules this process sees (re0 from wherever it was imported, the psutil
+        # that Ray puts on sys.path), whatever the environment says.
+        env["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p) for p in sys.path if p)
+        code = "import sys; from re0.batch import _watchdog; _watchdog(*sys.argv[1:])"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", code, str(os.getpid()), self.token],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            # Its own session: a Ctrl-C at the terminal or a kill of this process group
+            # must leave it alive to clean up after this process.
+            start_new_session=True,
+            env=env,
+        )
+        os.environ[_TOKEN_VAR] = self.token
+
+    def close(self) -> None:
+        """After ``ray.shutdown()``: the watchdog exits without stopping anything."""
+        if self._previous is None:
+            os.environ.pop(_TOKEN_VAR, None)
+        else:
+            os.environ[_TOKEN_VAR] = self._previous
+        if self.proc is None or self.proc.stdin is None:
+            return
+        try:
+            self.proc.stdin.write(b"done")
+            self.proc.stdin.close()
+        except OSError:
+            pass  # it is gone (killed with its session): nothing to tell
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def _watchdog(parent: str, token: str, poll: float = 1.0) -> None:
+    """The watchdog process of :class:`_Watchdog` for the run ``parent`` (a pid).
+
+    Until EOF on stdin it notes the run's descendants every ``poll`` seconds: when the
+    run dies, the raylet dies with it and its agents and workers are re-parented, so
+    only a list made earlier still says they were the run's. Unless the run wrote
+    ``done``, it then stops those (:func:`stop_processes`)."""
+    import select
+
+    import psutil
+
+    try:
+        run: Any = psutil.Process(int(parent))
+    except psutil.Error:
+        run = None  # already gone: the environment token alone finds its processes
+    # Ray's processes start after this one; an older child of the run (the run may be
+    # a test process, with servers of its own) is none of the watchdog's business.
+    since = psutil.Process().create_time()
+    seen: set[Any] = set()
+    said = b""
+    fd = sys.stdin.fileno()
+    while True:
+        if select.select([fd], [], [], poll)[0]:
+            chunk = os.read(fd, 64)
+            if not chunk:
+                break
+            said += chunk
+            continue
+        if run is None:
+            continue
+        try:
+            # psutil.Process compares by pid and start time: a reused pid is another.
+            seen = {p for p in seen if p.is_running()}
+            for p in run.children(recursive=True):
+                with contextlib.suppress(psutil.Error):  # gone since it was listed
+                    if p.create_time() >= since:
+                        seen.add(p)
+        except psutil.Error:
+            run = None  # the run is gone: the EOF is on its way
+    if said != b"done":
+        stop_processes(seen, token)
+
+
+def _has_token(pid: int, needle: bytes) -> bool:
+    # The raw environment block: Ray's process titles (setproctitle) zero its start,
+    # where psutil's environ() stops reading; the token, set last, is further on.
+    try:
+        with open(f"/proc/{pid}/environ", "rb") as fh:
+            return needle in b"\0" + fh.read()
+    except OSError:
+        return False
+
+
+def stop_processes(known: set[Any], token: str | None = None, grace: float = 1.0) -> int:
+    """Stop the processes of a local Ray instance: those in ``known`` (psutil
+    processes) and their descendants, and every process whose environment has
+    :data:`_TOKEN_VAR` = ``token``. That variable is set in the driver before
+    ``ray.init`` and every process Ray starts inherits it (GCS, raylet, agents,
+    workers); nothing else on the machine carries it, another Ray instance included.
+
+    SIGTERM first, SIGKILL for those still running ``grace`` seconds later (as Ray's own
+    reaper does). Returns how many were stopped."""
+    import psutil
+
+    me = os.getpid()
+    # NUL before and after: the whole variable, not one whose name or value ends alike.
+    needle = f"\0{_TOKEN_VAR}={token}\0".encode() if token else None
+
+    def still_there() -> list[Any]:
+        found = {p for p in known if p.is_running()}
+        for p in list(found):
+            with contextlib.suppress(psutil.Error):
+                found.update(p.children(recursive=True))
+        if needle is not None:
+            found.update(p for p in psutil.process_iter() if _has_token(p.pid, needle))
+        alive = []
+        for p in found:
+            with contextlib.suppress(psutil.Error):  # gone since, or not ours
+                if p.pid != me and p.status() != psutil.STATUS_ZOMBIE:
+                    alive.append(p)
+        return alive
+
+    stopped = 0
+    # Again while any remain: a raylet that is stopping may still start a worker.
+    for _ in range(3):
+        procs = still_there()
+        if not procs:
+            break
+        for p in procs:
+            # psutil checks that the pid was not reused since the process was listed.
+            with contextlib.suppress(psutil.Error):
+                p.terminate()
+        _, alive = psutil.wait_procs(procs, timeout=grace)
+        for p in alive:
+            with contextlib.suppress(psutil.Error):
+                p.kill()
+        psutil.wait_procs(alive, timeout=grace)
+        stopped += len(procs)
+    return stopped
+
+
 def _first_line(err: BaseException) -> str:
     text = str(err).strip()
     return f"{type(err).__name__}: {text.splitlines()[0] if text else ''}".rstrip(": ")
@@ -248,33 +423,39 @@ def _run_ray(
     record: Any,
 ) -> None:
     """The scenes as Ray tasks; ``record(status)`` as each finishes."""
-    ray = _ray_init(cfg, workers)
+    # A cluster given by --ray-address is not this run's to stop.
+    watchdog = None if cfg.ray_address else _Watchdog()
     try:
-        # max_retries: Ray runs the task again after its worker or node died, on a
-        # node still up; retry_exceptions stays off, so an exception (none escapes
-        # process_scene) is not retried. A retry finds the first attempt's staging
-        # folders and removes them (re0.outputs), or its committed outputs (cached).
-        task = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(_scene_task)
-        scene_of = {task.remote(s, out_root / s.name, config): s.name for s in scenes}
-        pending = list(scene_of)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for ref in ready:
-                try:
-                    status = ray.get(ref)
-                except ray.exceptions.RayTaskError as err:
-                    status = SceneStatus(scene_of[ref], "failed", error=_first_line(err))
-                except Exception as err:  # noqa: BLE001 - its worker died every time
-                    status = SceneStatus(
-                        scene_of[ref],
-                        "failed",
-                        error=f"lost: its worker or node died {SYSTEM_RETRIES + 1} times "
-                        f"({_first_line(err)})",
-                        node="",
-                    )
-                record(status)
+        ray = _ray_init(cfg, workers)
+        try:
+            # max_retries: Ray runs the task again after its worker or node died, on a
+            # node still up; retry_exceptions stays off, so an exception (none escapes
+            # process_scene) is not retried. A retry finds the first attempt's staging
+            # folders and removes them (re0.outputs), or its committed outputs (cached).
+            task = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES)(_scene_task)
+            scene_of = {task.remote(s, out_root / s.name, config): s.name for s in scenes}
+            pending = list(scene_of)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for ref in ready:
+                    try:
+                        status = ray.get(ref)
+                    except ray.exceptions.RayTaskError as err:
+                        status = SceneStatus(scene_of[ref], "failed", error=_first_line(err))
+                    except Exception as err:  # noqa: BLE001 - its worker died every time
+                        status = SceneStatus(
+                            scene_of[ref],
+                            "failed",
+                            error=f"lost: its worker or node died {SYSTEM_RETRIES + 1} times "
+                            f"({_first_line(err)})",
+                            node="",
+                        )
+                    record(status)
+        finally:
+            ray.shutdown()
     finally:
-        ray.shutdown()
+        if watchdog is not None:
+            watchdog.close()
 
 
 def run_batch(
