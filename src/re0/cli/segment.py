@@ -236,7 +236,9 @@ def add_parsers(sub: Any) -> None:
         description="Segment every scene folder under ROOT into OUTROOT/<scene>/ as Ray "
         "tasks. Scenes already done with the same inputs and config are skipped (status "
         "'cached'); a failing scene is reported and the others go on; the exit status is "
-        "1 when any scene failed. All options of 're0 segment' apply.",
+        "1 when any scene failed. A scene whose worker or node is lost runs again on "
+        "another node. OUTROOT/batch.jsonl gets a line per scene as it finishes (status, "
+        "node). All options of 're0 segment' apply.",
     )
     s.add_argument("root", type=Path, help="folder whose subfolders are scenes")
     s.add_argument("--out", type=Path, required=True, help="output root (one folder per scene)")
