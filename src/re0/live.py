@@ -250,6 +250,36 @@ class Segmenter:
         result = self._end(lifter, segments, points, count=False)
         return _memory_result(result, self.scene.name, self.spec, self.given, points)
 
+    @property
+    def queued(self) -> int:
+        """Frames waiting for their batch-mates."""
+        return len(self._queue)
+
+    @property
+    def queued_ids(self) -> list[int]:
+        """Their ids, in order."""
+        return [f.index for f in self._queue]
+
+    def write_snapshot(self, out: Path | str) -> Result:
+        """:meth:`snapshot` written into ``out`` atomically as ``re0 segment`` writes it,
+        without semantics or camera views (what ``re0 live`` refreshes OUT with)."""
+        from re0.outputs import check_out_dir, probe_out_dir
+        from re0.run import write_run
+
+        out = probe_out_dir(Path(out))
+        check_out_dir(out, self.scene.name, self._root)
+        segments: tuple[np.ndarray | None, str] = (None, "off")
+        if self._superpoints is not None and self._superpoints.done():
+            segments = self._superpoints.result()
+        lifter, points, colors, _ = self._state()
+        result = self._end(lifter, segments, points, count=False)
+        scene = replace(self.scene, points=points, colors=colors, frame_ids=self.frame_ids)
+        return write_run(
+            out, scene, result, self.cfg, self.given, self.spec,
+            embedder=None, vocab=None, seconds=dict(self._before_seconds),
+            pose_offset=self.pose_offset, views=False,
+        )  # fmt: skip
+
     def finish(self, out: Path | str, *, embedder: Any = "config", views: bool = True) -> Result:
         """Lift the waiting frames, run the end stages with the superpoints, the
         semantics (the config's embedder) and the pictures, and write every output into

@@ -35,7 +35,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from re0.cli import export, segment, tools
+    from re0.cli import export, live, segment, tools
 
     p = _Parser(
         prog="re0",
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"re0 {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     segment.add_parsers(sub)
+    live.add_parsers(sub)
     tools.add_parsers(sub)
     export.add_parsers(sub)
     return p
