@@ -209,12 +209,18 @@ class Segmenter:
             pose = frame.pose if self._register is None else self._register(frame)
             if self._grow is not None:
                 self._grow_cloud(replace(frame, pose=pose))
-            changes.append(self.lifter.lift(frame, clean, pose))
+            change = self.lifter.lift(frame, clean, pose)
             kept = _Kept(frame.index, pose, None if self._load_frame else frame)
             self._kept.append(kept)
             self._by_index[frame.index] = kept
             self.stats.frames += 1
             self.stats.last_3d_s = time.perf_counter() - t1
+            change.seconds = {
+                "masks": masks_s / len(batch),
+                "batch": masks_s,
+                "3d": self.stats.last_3d_s,
+            }
+            changes.append(change)
         self.stats.last_masks_s = masks_s / len(batch)
         return changes
 

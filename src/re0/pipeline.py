@@ -318,6 +318,10 @@ class FrameChange:
     frame: int
     created: dict[int, np.ndarray]
     grown: dict[int, np.ndarray]
+    seconds: dict[str, float] = field(default_factory=dict)
+    """Set by :class:`re0.live.Segmenter`: ``masks`` (the frame's share of its batch's
+    mask time), ``batch`` (that batch's whole mask time) and ``3d`` (hygiene, pose
+    refinement, cloud growth, projection, alignment, votes)."""
 
 
 class FrameLifter:
