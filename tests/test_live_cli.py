@@ -31,13 +31,15 @@ def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_scene(tmp_path_factory.mktemp("live_cli") / "room", SMALL)
 
 
-def _fill(src: Path, dst: Path, delay: float) -> None:
+def _fill(src: Path, dst: Path, delay: float, ply_last: bool = False) -> None:
     """Copy a ScanNet-layout scan frame by frame, each file written in two halves with a
-    pause between (not atomically, as a careless capture script would)."""
+    pause between (not atomically, as a careless capture script would); its point cloud
+    first, or after the last frame."""
     for sub in ("intrinsic", "gt_masks"):
         shutil.copytree(src / sub, dst / sub)
-    for ply in src.glob("*.ply"):
-        shutil.copy(ply, dst / ply.name)
+    if not ply_last:
+        for ply in src.glob("*.ply"):
+            shutil.copy(ply, dst / ply.name)
     for d in ("color", "depth", "pose"):
         (dst / d).mkdir()
     for i in sorted(int(p.stem) for p in (src / "color").iterdir()):
@@ -48,6 +50,9 @@ def _fill(src: Path, dst: Path, delay: float) -> None:
                 f.flush()
                 time.sleep(delay)
                 f.write(data[len(data) // 2 :])
+    if ply_last:
+        for ply in src.glob("*.ply"):
+            shutil.copy(ply, dst / ply.name)
 
 
 def _ap(out: Path, gt: Path) -> float:
@@ -63,7 +68,9 @@ def test_a_folder_filled_frame_by_frame_then_sigint(room: Path, tmp_path: Path) 
     cmd = [sys.executable, "-m", "re0.cli", "live", str(scan), "--out", str(out), *RUN, *STEP]
     proc = subprocess.Popen([*cmd, "--every", "1"], stderr=subprocess.PIPE, text=True)
     try:
-        _fill(room, scan, delay=0.05)
+        # The cloud comes last, as a capture app writes it: the live run grows its own,
+        # and the final outputs index the file's, as re0 segment's do.
+        _fill(room, scan, delay=0.05, ply_last=True)
         # A refresh with every frame in it, then Ctrl-C.
         deadline = time.monotonic() + 120
         want = len(list((scan / "color").iterdir())) // 2
@@ -87,7 +94,8 @@ def test_a_folder_filled_frame_by_frame_then_sigint(room: Path, tmp_path: Path) 
     ref = tmp_path / "segment"
     assert main(["segment", str(scan), "--out", str(ref), *RUN, *STEP]) == 0
     assert abs(_ap(out, scan / "gt") - _ap(ref, scan / "gt")) <= 0.02
-    # The same frames lifted in the same order: re0 segment's outputs exactly.
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["point_cloud"].endswith(".ply")  # the file's cloud, not the grown one
     assert filecmp.cmp(out / "instances.npz", ref / "instances.npz", shallow=False)
     assert not [p for p in out.iterdir() if p.name.startswith(".re0-")]
 
@@ -135,3 +143,29 @@ def test_a_bag_streams_as_its_scannet_copy(room: Path, tmp_path: Path) -> None:
     # re-lifts its frames onto it at the end (live.relift), so the outputs agree.
     assert np.mean(live == seg) > 0.98
     assert os.path.getsize(out_live / "summary.json") > 0
+
+
+def test_a_frame_counts_only_once_its_files_stop_changing(room: Path, tmp_path: Path) -> None:
+    from re0.config import RunConfig
+    from re0.live_source import GrowingFolder
+
+    scan = tmp_path / "scan"
+    shutil.copytree(room, scan)
+    last = max(int(p.stem) for p in (scan / "depth").iterdir())
+    depth = scan / "depth" / f"{last}.png"
+    data = depth.read_bytes()
+    cfg = RunConfig(masks="oracle", embedder="none")
+    cfg.read.frame_step, cfg.live.poll_s = 1, 0.2
+    folder = GrowingFolder(scan, cfg)
+    assert folder.poll() == []  # first sight: nothing has been seen to stay put yet
+    time.sleep(0.3)
+    depth.write_bytes(data[: len(data) // 2])  # the last frame's depth: half written
+    ready = folder.poll()
+    assert ready == sorted(ready) and len(ready) == last  # every frame before it
+    assert folder.poll() == []  # unchanged since, but written less than a poll ago
+    with open(depth, "ab") as f:
+        f.write(data[len(data) // 2 :])
+    assert folder.poll() == []  # changed since the last poll
+    time.sleep(0.3)
+    assert folder.poll() == [last]
+    assert folder.load(last).depth.shape == (240, 320)  # read whole: the default size

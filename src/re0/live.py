@@ -257,6 +257,11 @@ class Segmenter:
         return _memory_result(result, self.scene.name, self.spec, self.given, points)
 
     @property
+    def grown(self) -> bool:
+        """Whether the cloud grows from the depth frames (none was given)."""
+        return self._grow is not None
+
+    @property
     def queued(self) -> int:
         """Frames waiting for their batch-mates."""
         return len(self._queue)

@@ -2,8 +2,9 @@
 (:class:`GrowingFolder`), or a finished scan or bag read in capture order.
 
 A frame of a growing folder counts once the layout lists it and its colour, depth and
-pose files have all kept their size and modification time over one poll: a capture
-app or a robot writing a file is never read halfway. Frames are taken in capture order,
+pose files have all kept their size and modification time over one poll and were last
+written at least a poll ago: a capture app or a robot writing a file is never read
+halfway, even one that pauses within a file for up to a poll. Frames are taken in capture order,
 so the frame step and the key-frame rule pick what ``re0 segment`` picks on the full
 folder.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -49,9 +51,11 @@ class GrowingFolder:
         self.root = Path(root)
         read = dataclasses.replace(config.read, min_frames=0)  # the count is not known
         self.read, self.source = read, config.source
+        self.poll_s = config.live.poll_s
         self.scene: ReadScene | None = None
         self._stamps: dict[int, tuple[object, ...]] = {}
         self._done: set[int] = set()
+        self._cloud_stamp: tuple[int, int] | None = None
         self.waiting_for: str | None = None
         """Why nothing is listed yet (no layout recognised, no intrinsics...), if so."""
 
@@ -69,14 +73,18 @@ class GrowingFolder:
     def _ready(self, entries: list[FrameEntry]) -> list[FrameEntry]:
         """The longest prefix of ``entries`` whose files all exist and kept their stamps
         since the last poll."""
-        ready = []
-        for e in entries:
+        ready: list[FrameEntry] = []
+        blocked = False
+        # Written within the last poll: maybe paused halfway, even if unchanged since.
+        recent = time.time_ns() - int(self.poll_s * 1e9)
+        for e in entries:  # every entry's stamp is noted, also past the first unready one
             stamp = tuple(_stamp(p) for p in (e.color, e.depth, e.pose_file) if p is not None)
             before = self._stamps.get(e.fid)
             self._stamps[e.fid] = stamp
-            if None in stamp or stamp != before:
-                break
-            ready.append(e)
+            fresh = any(s is not None and s[1] > recent for s in stamp)
+            blocked = blocked or None in stamp or stamp != before or fresh
+            if not blocked:
+                ready.append(e)
         return ready
 
     def poll(self) -> list[int]:
@@ -112,6 +120,11 @@ class GrowingFolder:
                 cloud = listing.cloud or point_cloud_or_none(listing.root, listing.name, None)
             except SceneError:
                 cloud = None  # several candidates while they are written: none yet
+        # A cloud counts once it kept its stamp over a poll, as a frame's files must.
+        stamp = _stamp(cloud) if cloud is not None else None
+        stable = cloud is not None and stamp is not None and stamp == self._cloud_stamp
+        self._cloud_stamp = stamp
+        cloud = cloud if stable else None
         base = {f.name: getattr(scene, f.name) for f in dataclasses.fields(Scene)}
         self.scene = ReadScene(**base, format=self._format, fused=cloud is None, cloud_path=cloud)
         new = [f for f in scene.frame_ids if f not in self._done]

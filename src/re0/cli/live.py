@@ -83,9 +83,13 @@ def _segmenter(config: Any, scene: Any, load: Any, name: str, root: Path) -> Any
 
     cloud_path = getattr(scene, "cloud_path", None)
     if cloud_path is not None:
-        scene.points, scene.colors, scene.faces = read_mesh(cloud_path)
-        scene.fused = False
-        return Segmenter(config, cloud=scene, load_frame=load, name=name, root=root)
+        try:
+            scene.points, scene.colors, scene.faces = read_mesh(cloud_path)
+        except SceneError as err:  # being replaced, or broken: the frames still count
+            warnings.warn(f"{err}: growing a cloud from the depth frames", stacklevel=2)
+        else:
+            scene.fused = False
+            return Segmenter(config, cloud=scene, load_frame=load, name=name, root=root)
     return Segmenter(config, load_frame=load, name=name, root=root)
 
 
@@ -116,21 +120,30 @@ def _finish(
         raise SceneError(f"{out}: no frame was lifted: nothing written")
     result = None
     if source is not None and config.live.relift:
+        bad = unreadable or {}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            full = open_scan(source, config)
-        bad = unreadable or {}
-        full.frame_ids = [f for f in full.frame_ids if f not in bad]
-        full.skipped.update(bad)
-        if list(full.frame_ids) != seg.frame_ids + seg.queued_ids:
+            listed = open_scan(source, config, cloud=False)  # no cloud read or fused yet
+        used = [f for f in listed.frame_ids if f not in bad]
+        # The final outputs index the scan's own cloud when it has one by now (a capture
+        # app may write it last), and its frame selection.
+        other_cloud = (listed.cloud_path is None) != seg.grown
+        if other_cloud or used != seg.frame_ids + seg.queued_ids:
             if not quiet:
                 print(
-                    f"re0 live: the finished scan selects {len(full.frame_ids)} frames, not the "
-                    f"{len(seg.frame_ids) + seg.queued} lifted (frame step and --min-frames "
-                    "on the whole scan): segmenting it as re0 segment does",
+                    f"re0 live: the finished scan has {len(used)} frames to use "
+                    f"({len(seg.frame_ids) + seg.queued} lifted: the frame step and "
+                    "--min-frames apply to the whole scan) and "
+                    + ("a point cloud file" if listed.cloud_path else "no point cloud file")
+                    + ": segmenting it as re0 segment does",
                     file=sys.stderr,
                 )
             seg.close()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                full = open_scan(source, config)
+            full.frame_ids = [f for f in full.frame_ids if f not in bad]
+            full.skipped.update(bad)
             result = segment_scene(full, out, config, quiet=quiet)
     if result is None:
         result = seg.finish(out)
