@@ -48,6 +48,14 @@ def _cases(scan: Path, tmp: Path) -> list[list[str]]:
         ["synth", str(scan)],
         ["synth", str(tmp / "s"), "--frames", "0"],
         ["demo", "--out", str(afile)],
+        ["live", none, "--out", str(tmp / "l")],
+        ["live", str(scan), "--out", str(scan / "out")],
+        ["live", str(scan), "--out", str(afile)],
+        ["live", str(scan), "--out", str(tmp / "l"), "--every", "-1"],
+        ["live", str(scan), "--out", str(tmp / "l"), "--idle", "-1"],
+        ["live", str(scan), "--out", str(tmp / "l"), "--set", "live.revisit=[1]"],
+        ["live", str(afile), "--out", str(tmp / "l")],
+        ["synth", str(tmp / "bag"), "--format", "rosbag", "--frames", "0"],
         ["segmnt"],
         [],
     ]
@@ -68,3 +76,4 @@ def test_bad_arguments_give_one_line(
         assert code == 2, (argv, err)
         assert len(errors) == 1 and errors[0].startswith("re0: error:"), (argv, err)
     assert not (tmp_path / "o").exists() and not (tmp_path / "m").exists()
+    assert not (tmp_path / "l").exists()

@@ -54,6 +54,8 @@ def cmd_live(args: argparse.Namespace) -> int:
     if args.every_frames is not None:
         config.live.every_frames = args.every_frames
     config = type(config).from_dict(config.to_dict())  # the flags checked as --set is
+    if not args.idle >= 0:
+        raise SceneError(f"--idle {args.idle}: must be >= 0 seconds (0: wait for Ctrl-C)")
     if config.masks is None:
         config.masks = default_masks()
     out = probe_out_dir(args.out)
