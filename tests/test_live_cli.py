@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import filecmp
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -131,18 +130,15 @@ def test_an_unreadable_frame_is_skipped_with_a_warning(
 def test_a_bag_streams_as_its_scannet_copy(room: Path, tmp_path: Path) -> None:
     bag = tmp_path / "room_bag"
     assert main(["synth", str(bag), "--format", "rosbag", "--seed", "7", "--frames", "30"]) == 0
-    gt_dir = tmp_path / "gt"
-    gt_dir.mkdir()
     out_live, out_seg = tmp_path / "live", tmp_path / "segment"
     assert main(["live", str(bag), "--out", str(out_live), *RUN, *STEP]) == 0
     assert main(["segment", str(bag), "--out", str(out_seg), *RUN, *STEP]) == 0
     live = np.load(out_live / "instances.npz")["point_instance"]
-    seg = np.load(out_seg / "instances.npz")["point_instance"]
-    assert live.shape == seg.shape and live.max() > 3
+    assert live.max() > 3
     # The bag has no cloud: both fuse the same one from its depth; the live run
-    # re-lifts its frames onto it at the end (live.relift), so the outputs agree.
-    assert np.mean(live == seg) > 0.98
-    assert os.path.getsize(out_live / "summary.json") > 0
+    # re-lifts its frames onto it at the end (live.relift), so the outputs are the same
+    # (and re0 segment BAG's match the ScanNet copy's: tests/test_rosbag.py).
+    assert filecmp.cmp(out_live / "instances.npz", out_seg / "instances.npz", shallow=False)
 
 
 def test_a_frame_counts_only_once_its_files_stop_changing(room: Path, tmp_path: Path) -> None:
