@@ -107,7 +107,6 @@ class Segmenter:
     ) -> None:
         from re0.masks.providers import default_masks, make_provider, provider_spec
         from re0.run import pose_check
-        from re0.scene.fuse import FuseConfig
 
         self.given = RunConfig.from_dict(config.to_dict()) if config is not None else RunConfig()
         cfg = copy.deepcopy(self.given)
@@ -125,8 +124,7 @@ class Segmenter:
         if cloud is None:
             from re0.live_cloud import GrowingCloud
 
-            fuse = getattr(cfg.source, "fuse", None) or FuseConfig()
-            self._grow = GrowingCloud(fuse)
+            self._grow = GrowingCloud(cfg.source.fuse)
             points = np.zeros((0, 3), np.float32)
             colors = np.zeros((0, 3), np.uint8)
             if cfg.registration.enabled:
@@ -249,12 +247,16 @@ class Segmenter:
         """The instances of the frames lifted so far, as a :class:`~re0.outputs.Result`
         in memory (no semantics, no files): the end stages on a copy of the state, with
         the cloud's superpoints once they are ready."""
+        result, points, _ = self._snapshot()
+        return _memory_result(result, self.scene.name, self.spec, self.given, points)
+
+    def _snapshot(self) -> tuple[SegmentResult, np.ndarray, np.ndarray]:
+        """The end stages on the state so far, and the cloud they label."""
         segments: tuple[np.ndarray | None, str] = (None, "off")
         if self._superpoints is not None and self._superpoints.done():
             segments = self._superpoints.result()
         lifter, points, colors, _ = self._state()
-        result = self._end(lifter, segments, points, count=False)
-        return _memory_result(result, self.scene.name, self.spec, self.given, points)
+        return self._end(lifter, segments, points, count=False), points, colors
 
     @property
     def grown(self) -> bool:
@@ -279,11 +281,7 @@ class Segmenter:
 
         out = probe_out_dir(Path(out))
         check_out_dir(out, self.scene.name, self._root)
-        segments: tuple[np.ndarray | None, str] = (None, "off")
-        if self._superpoints is not None and self._superpoints.done():
-            segments = self._superpoints.result()
-        lifter, points, colors, _ = self._state()
-        result = self._end(lifter, segments, points, count=False)
+        result, points, colors = self._snapshot()
         scene = replace(self.scene, points=points, colors=colors, frame_ids=self.frame_ids)
         return write_run(
             out, scene, result, self.cfg, self.given, self.spec,

@@ -56,6 +56,7 @@ class GrowingFolder:
         self._stamps: dict[int, tuple[object, ...]] = {}
         self._done: set[int] = set()
         self._cloud_stamp: tuple[int, int] | None = None
+        self._format = self.source.format
         self.waiting_for: str | None = None
         """Why nothing is listed yet (no layout recognised, no intrinsics...), if so."""
 
@@ -103,6 +104,9 @@ class GrowingFolder:
         if cameras is None:
             self.waiting_for = f"{self.root}: no camera intrinsics yet (or give --intrinsics)"
             return []
+        # Poses read at an earlier poll are not read again (a long capture's pose files).
+        known = self.scene.poses or {} if self.scene is not None else {}
+        ready = [dataclasses.replace(e, pose=known[e.fid]) if e.fid in known else e for e in ready]
         sub = dataclasses.replace(listing, entries=ready)
         with warnings.catch_warnings():  # skipped frames: counted once, by the caller
             warnings.simplefilter("ignore")
