@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -64,3 +68,20 @@ class AxisEmbedder:
 
     def embed_texts(self, texts):
         return np.eye(3, dtype=np.float32)[: len(texts)]
+
+
+@contextlib.contextmanager
+def sigint_delivered() -> Iterator[None]:
+    """Child processes started inside get SIGINT as a shell hands it over (not ignored,
+    not blocked), whatever an earlier test left in this pytest worker: an ignored or
+    blocked SIGINT is inherited across fork and exec, and a Python child started so
+    never raises KeyboardInterrupt."""
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
+    mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        if old is not None:
+            signal.signal(signal.SIGINT, old)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scenes import sigint_delivered
 
 from re0.cli import main
 from re0.evaluation.scannet import EvalConfig, evaluate_dirs
@@ -65,7 +66,8 @@ def test_a_folder_filled_frame_by_frame_then_sigint(room: Path, tmp_path: Path) 
     (scan / "gt").mkdir()
     shutil.copy(room / "gt" / "room.txt", scan / "gt" / "scan.txt")
     cmd = [sys.executable, "-m", "re0.cli", "live", str(scan), "--out", str(out), *RUN, *STEP]
-    proc = subprocess.Popen([*cmd, "--every", "1"], stderr=subprocess.PIPE, text=True)
+    with sigint_delivered():
+        proc = subprocess.Popen([*cmd, "--every", "1"], stderr=subprocess.PIPE, text=True)
     try:
         # The cloud comes last, as a capture app writes it: the live run grows its own,
         # and the final outputs index the file's, as re0 segment's do.

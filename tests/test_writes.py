@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from scenes import sigint_delivered
 
 from re0.cli import main
 from re0.scene.synth import SynthConfig, write_scene
@@ -190,7 +191,8 @@ def test_a_signal_while_writing_removes_the_staging_folder(
     script = tmp_path / "run.py"
     script.write_text(textwrap.dedent(SCRIPT))
     cmd = [sys.executable, str(script), str(ready), "segment", str(rooms[0]), "--out", str(out)]
-    proc = subprocess.Popen([*cmd, *BASE], stderr=subprocess.PIPE, text=True)
+    with sigint_delivered():
+        proc = subprocess.Popen([*cmd, *BASE], stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120  # a generous bound: a loaded machine
         while not ready.exists():
