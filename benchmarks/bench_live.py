@@ -13,7 +13,7 @@
 2. **Memory.** A synthetic 300-frame room streamed ``--stream`` times frame by frame
    (frames read from disk, as a camera would hand them over; oracle masks, a robot
    circling the room) with ``live.revisit`` (5 cm, 5 degrees): resident memory after
-   each 1000 frames (``/proc/self/statm``) and the process peak (ru_maxrss). The same
+   each 1000 frames (``/proc/self/statm``) and the process peak (VmHWM). The same
    stream's first 2000 frames without ``revisit`` show what each lifted frame costs.
 """
 
@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -40,6 +39,14 @@ DATA = REPO.parent / "shared" / "data"
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def peak_mb() -> float:
+    """This process's peak resident memory (VmHWM: unlike ru_maxrss, which Linux keeps
+    across exec, it starts afresh in a child)."""
+    with open("/proc/self/status") as f:
+        line = next(x for x in f if x.startswith("VmHWM:"))
+    return int(line.split()[1]) / 1024
 
 
 def latency(scene_dir: Path, masks: str) -> dict[str, Any]:
@@ -121,7 +128,7 @@ def memory_phase(n_frames: int, revisit: tuple[float, float] | None) -> dict[str
         "points": int(scene.n_points),
         "seconds": round(time.perf_counter() - t0, 1),
         "rss_mb": rss,
-        "peak_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+        "peak_mb": round(peak_mb()),
     }
 
 
@@ -142,6 +149,7 @@ def main() -> int:
     ap.add_argument("--masks", default="sam")
     ap.add_argument("--stream", type=int, default=10_000)
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--skip-latency", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--phase", nargs=2, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -150,10 +158,12 @@ def main() -> int:
         revisit = None if rule == "none" else tuple(float(v) for v in rule.split(","))
         print(json.dumps(memory_phase(int(frames), revisit)))  # type: ignore[arg-type]
         return 0
-    with tempfile.TemporaryDirectory(prefix="re0-bench-live-") as cache:
-        os.environ["RE0_CACHE_DIR"] = cache  # every mask computed, none from a cache
-        lat = latency(args.scene, args.masks)
-    print(json.dumps(lat, indent=1))
+    lat = None
+    if not args.skip_latency:
+        with tempfile.TemporaryDirectory(prefix="re0-bench-live-") as cache:
+            os.environ["RE0_CACHE_DIR"] = cache  # every mask computed, none from a cache
+            lat = latency(args.scene, args.masks)
+        print(json.dumps(lat, indent=1))
     mem = None if args.skip_memory else memory(args.stream)
     if mem is not None:
         print(json.dumps(mem, indent=1))
