@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from re0.config import RunConfig
@@ -244,6 +244,7 @@ MASKS = {kind: _mask_bytes(kind) for kind in ("png", "npy", "npz", "json")}
 
 @FUZZ
 @given(kind=st.sampled_from(sorted(MASKS)), hurt=damages)
+@example(kind="npz", hurt=("overwrite", 0.796875, b"\x01"))  # an unknown compression method
 def test_a_damaged_mask_file_reads_or_is_a_one_line_error(
     kind: str, hurt: tuple[str, float, bytes]
 ) -> None:

@@ -20,7 +20,8 @@ import numpy as np
 
 #: What ``np.load`` raises on a damaged ``.npy``/``.npz`` file besides OSError: a bad
 #: header fails in its literal parse (ValueError, SyntaxError, TokenError), a damaged
-#: zip member in zipfile or zlib, a short file with EOFError. Readers turn these into
+#: zip member in zipfile or zlib (a flipped byte can name a compression method zipfile
+#: does not have: NotImplementedError), a short file with EOFError. Readers turn these into
 #: one-line SceneErrors naming the file.
 NPY_ERRORS: tuple[type[Exception], ...] = (
     OSError,
@@ -30,6 +31,7 @@ NPY_ERRORS: tuple[type[Exception], ...] = (
     tokenize.TokenError,
     zipfile.BadZipFile,
     zlib.error,
+    NotImplementedError,
 )
 
 # The counting pass allocates one slot per possible id: allow a range of a few times
