@@ -69,6 +69,10 @@ WORK = Path(tempfile.gettempdir()) / "re0_bench"
 def scene_dir(name: str) -> Path | None:
     if name.startswith("fused-"):
         return fused_scene(name[len("fused-") :])
+    if name.startswith("points-"):
+        return points_scene(name[len("points-") :])
+    if name.startswith("dots-"):
+        return points_scene(name[len("dots-") :], splat=0.0)
     if name.startswith("synth"):
         from re0.scene.synth import SynthConfig, write_scene
 
@@ -149,6 +153,77 @@ def fused_scene(base: str) -> Path | None:
     return d
 
 
+#: The point-rendered scans' splat radius: each point is drawn as a disc of this many
+#: times its distance to its third-nearest point (then at least 1 and at most
+#: ``POINTS_MAX_RADIUS`` pixels), so neighbouring discs overlap into a closed surface
+#: where the cloud is dense and sparse.
+POINTS_SPLAT = 0.75
+POINTS_MAX_RADIUS = 8
+
+
+def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
+    """``points-BASE``: the scan BASE with every view rendered again from its points
+    (each vertex a coloured disc, nearest first) instead of its surfaces: speckled
+    colour, thin depth holes between discs, and the ground-truth masks drawn the same
+    way, as a scan published as a point cloud with rendered views comes. Same poses,
+    intrinsics (the depth camera's, for colour too) and cloud; written once.
+
+    ``dots-BASE`` (``splat = 0``): every point a 1-pixel-radius dot instead, so the
+    views are speckled and the depth is full of pinholes that show what lies behind.
+    """
+    from PIL import Image
+    from scipy.spatial import cKDTree
+
+    from re0.evaluation.scannet import read_gt
+    from re0.scene.files import find_point_cloud
+    from re0.scene.ply import read_ply
+    from re0.scene.point_render import render_points
+
+    src = scene_dir(base)
+    if src is None:
+        return None
+    name = f"points_{base}" if splat == POINTS_SPLAT else f"dots_{base}"
+    d = WORK / name
+    if (d / "gt" / f"{name}.txt").is_file():
+        return d
+    tmp = WORK / f"{name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    for sub in ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"):
+        (tmp / sub).mkdir(parents=True)
+    ply = find_point_cloud(src, src.name)
+    points, colors = read_ply(ply)
+    gt = read_gt(src / "gt" / f"{src.name}.txt")
+    _, gt_index = np.unique(gt, return_inverse=True)
+    gt_index = np.where(gt > 0, gt_index.ravel() + (gt.min() > 0), 0).astype(np.uint16)
+    spacing = cKDTree(points).query(points, k=4, workers=-1)[0][:, 3]
+    K = np.loadtxt(src / "intrinsic" / "intrinsic_depth.txt")
+    h, w = np.asarray(Image.open(next((src / "depth").glob("*.png")))).shape
+    values = np.concatenate([colors.astype(np.float64), gt_index[:, None]], axis=1)
+    for pose_file in sorted((src / "pose").glob("*.txt")):
+        fid = int(pose_file.stem)
+        pose = np.loadtxt(pose_file)
+        shutil.copy(pose_file, tmp / "pose" / pose_file.name)
+        depth, val = render_points(
+            points, values, pose, K, (h, w), spacing * splat, POINTS_MAX_RADIUS
+        )
+        mm = np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)
+        Image.fromarray(mm).save(tmp / "depth" / f"{fid}.png")
+        Image.fromarray(val[..., :3].astype(np.uint8)).save(
+            tmp / "color" / f"{fid}.jpg", quality=95
+        )
+        Image.fromarray(val[..., 3].astype(np.uint16)).save(tmp / "gt_masks" / f"{fid}.png")
+    for f in ("intrinsic_depth.txt", "intrinsic_color.txt"):
+        shutil.copy(src / "intrinsic" / "intrinsic_depth.txt", tmp / "intrinsic" / f)
+    shutil.copy(ply, tmp / f"{name}_vh_clean_2.ply")
+    np.savetxt(tmp / "gt" / f"{name}.txt", gt, fmt="%d")
+    shutil.copy(src / "gt" / "objects.json", tmp / "gt" / "objects.json")
+    if d.exists():
+        shutil.rmtree(d)
+    tmp.rename(d)
+    return d
+
+
 def parse_sets(items: list[str]) -> dict[str, object]:
     """``--set KEY=VALUE`` arguments (VALUE is JSON) as a dict."""
     return {k: json.loads(v) for k, _, v in (item.partition("=") for item in items)}
@@ -173,6 +248,8 @@ VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
     "re0-graph": ("re0", {"superpoints.mesh_segments": False}),
     "re0-nofused": ("re0", {"superpoints.fused_segments": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
+    "re0-affinity": ("re0", {"affinity.enabled": True}),
+    "re0-affinity-merged": ("re0", {"affinity.enabled": True, "affinity.start": "merged"}),
     "re0-poses": ("re0", {"refine_poses": "on"}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nocorners": ("re0", {"hygiene.split_corners": False}),

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from re0.checks import RangeError
+from re0.lift.affinity import AffinityConfig
 from re0.lift.align import AlignConfig
 from re0.lift.filter import FilterConfig
 from re0.lift.merge import MergeConfig
@@ -101,6 +102,7 @@ class RunConfig:
     merge: MergeConfig = field(default_factory=MergeConfig)
     filter: FilterConfig = field(default_factory=FilterConfig)
     superpoints: SuperpointConfig = field(default_factory=SuperpointConfig)
+    affinity: AffinityConfig = field(default_factory=AffinityConfig)
     hygiene: HygieneConfig = field(default_factory=HygieneConfig)
     planes: PlaneConfig = field(default_factory=PlaneConfig)
     unions: UnionConfig = field(default_factory=UnionConfig)

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from re0.arrays import PointGrid, unique_ids
 from re0.config import RunConfig
+from re0.lift.affinity import cluster_superpoints, superpoint_majority, superpoint_pairs
 from re0.lift.align import AlignConfig, align
 from re0.lift.filter import (
     fill_grid,
@@ -474,22 +475,14 @@ def new_seconds(cfg: RunConfig) -> dict[str, float]:
     return dict.fromkeys(("read", "masks", *stages), 0.0)
 
 
-def end_stages(
-    lifter: FrameLifter,
-    superpoints: tuple[np.ndarray | None, str],
-    grids: tuple[PointGrid | None, PointGrid | None],
-    frame_ids: list[int],
-    counts: dict[str, int],
-) -> SegmentResult:
-    """The stages that wait for the last frame (section 3.3 and re0's additions): the
-    further alignment passes, the superpoint smoothing, the merge, the planes, the
-    filter and fill, the scores and the unions. ``lifter`` is left as it was."""
-    cfg, seconds, points = lifter.cfg, lifter.seconds, lifter.points
+def _aligned_merge(
+    lifter: FrameLifter, segments: np.ndarray | None, smoothing: SuperpointConfig
+) -> tuple[VoteTable, np.ndarray, int, int]:
+    """The running labels' further alignment passes, their superpoint smoothing and the
+    mask-based merge: the last pass's votes, the merged labels, the instance count
+    before the merge and the merge's iterations."""
+    cfg, seconds = lifter.cfg, lifter.seconds
     votes, next_id, observations = lifter.votes, lifter.next_id, lifter.observations
-    segments, superpoint_source = superpoints
-    smoothing = _smoothing(cfg.superpoints, superpoint_source)
-    fill_cells, contact_cells = grids
-
     t0 = time.perf_counter()
     for _ in range(cfg.align.passes - 1):
         votes, next_id = realign(votes.labels, observations, next_id, cfg.align)
@@ -507,6 +500,40 @@ def end_stages(
     n_before = int(unique_ids(before[before > 0]).size)
     merged, iters = merge_instances(before, observations, cfg.merge)
     seconds["merge"] = time.perf_counter() - t0
+
+    return votes, merged, n_before, iters
+
+
+def end_stages(
+    lifter: FrameLifter,
+    superpoints: tuple[np.ndarray | None, str],
+    grids: tuple[PointGrid | None, PointGrid | None],
+    frame_ids: list[int],
+    counts: dict[str, int],
+) -> SegmentResult:
+    """The stages that wait for the last frame (section 3.3 and re0's additions): the
+    further alignment passes, the superpoint smoothing, the merge, the planes, the
+    filter and fill, the scores and the unions. ``lifter`` is left as it was."""
+    cfg, seconds, points = lifter.cfg, lifter.seconds, lifter.points
+    votes, observations = lifter.votes, lifter.observations
+    segments, superpoint_source = superpoints
+    smoothing = _smoothing(cfg.superpoints, superpoint_source)
+    fill_cells, contact_cells = grids
+
+    affinity = cfg.affinity
+    clustered = affinity.enabled and superpoint_source in affinity.sources
+    if segments is not None and clustered and np.bincount(segments).max() > 1:
+        start, before = None, 0.0
+        if affinity.start == "merged":
+            votes, merged, n_before, iters = _aligned_merge(lifter, segments, smoothing)
+            start, before = superpoint_majority(merged, segments), seconds["merge"]
+        t0 = time.perf_counter()
+        pairs = superpoint_pairs(points, segments, affinity.contact_voxel, contact_cells)
+        merged, iters = cluster_superpoints(segments, observations, pairs, affinity, start)
+        n_before = int(np.unique(segments).size) if start is None else n_before
+        seconds["merge"] = before + time.perf_counter() - t0
+    else:
+        votes, merged, n_before, iters = _aligned_merge(lifter, segments, smoothing)
 
     t0 = time.perf_counter()
     cameras = np.array([o.camera for o in observations if o.camera is not None]).reshape(-1, 3)

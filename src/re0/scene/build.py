@@ -11,9 +11,17 @@ import numpy as np
 
 from re0.scene.config import ReadConfig
 from re0.scene.listing import Cameras, FrameEntry, FrameListing
-from re0.scene.pixels import image_size, load_color, load_depth_any, npy_size
+from re0.scene.pixels import (
+    image_size,
+    load_color,
+    load_depth_any,
+    npy_size,
+    read_rgb,
+    resize_nearest,
+)
+from re0.scene.point_render import close_view, thin_hole_share
 from re0.scene.selection import frame_stride, select_keyframes
-from re0.scene.types import Frame, Scene, SceneError
+from re0.scene.types import Frame, FrameBlob, ImageSource, Scene, SceneError
 
 
 def build_scene(
@@ -68,17 +76,40 @@ def build_scene(
     # Calibration files are read (and their errors raised) now, not at the first frame.
     shared = cameras(csize, dsize)
     h, w = cfg.size
+    native = (dsize[1], dsize[0])
+
+    def native_depth(e: FrameEntry) -> np.ndarray:
+        return load_depth_any(e.depth, native, native, depth_scale, cfg.max_depth, listing.invalid)
+
+    def probe_depth(fid: int) -> np.ndarray | None:
+        try:
+            return native_depth(kept[fid][0])
+        except SceneError:  # a damaged frame says so when it is used, not here
+            return None
+
+    probed = [probe_depth(f) for f in _probe(list(kept))] if cfg.point_render == "auto" else []
+    depths = [d for d in probed if d is not None]
+    closing = csize == dsize and _point_rendered(cfg, depths, root)
 
     def load(fid: int) -> Frame:
         e, pose = kept[fid]
         color_k, depth_k = e.cameras(csize, dsize) if e.cameras is not None else shared
         proc_k = depth_k.scaled(w, h)
-        depth = load_depth_any(
-            e.depth, (dsize[1], dsize[0]), (h, w), depth_scale, cfg.max_depth, listing.invalid
-        )
+        color_src: ImageSource = e.color
+        if closing:
+            color, depth = close_view(
+                read_rgb(e.color), native_depth(e), cfg.point_render_radius,
+                cfg.point_render_behind,
+            )  # fmt: skip
+            depth = resize_nearest(depth, (h, w))
+            color_src = FrameBlob(str(e.color), lambda: color)
+        else:
+            depth = load_depth_any(
+                e.depth, native, (h, w), depth_scale, cfg.max_depth, listing.invalid
+            )
         return Frame(
             index=fid,
-            color=load_color(e.color, color_k, proc_k),
+            color=load_color(color_src, color_k, proc_k),
             depth=depth,
             pose=pose,
             intrinsics=proc_k,
@@ -96,6 +127,30 @@ def build_scene(
         skipped=skipped,
         poses={fid: pose for fid, (_, pose) in kept.items()},
     )
+
+
+def _probe(frame_ids: list[int], n: int = 3) -> list[int]:
+    """A few frames spread over the scan, to tell how its views were made."""
+    picks = np.linspace(0, len(frame_ids) - 1, min(n, len(frame_ids))).round().astype(int)
+    return [frame_ids[i] for i in sorted(set(picks.tolist()))]
+
+
+def _point_rendered(cfg: ReadConfig, depths: list[np.ndarray], root: Path) -> bool:
+    """Whether the scan's views are closed as drawn from points (``cfg.point_render``);
+    says so once when ``auto`` finds they are."""
+    if cfg.point_render != "auto":
+        return cfg.point_render == "on"
+    if not depths:
+        return False
+    share = float(np.median([thin_hole_share(d, 3) for d in depths]))
+    if share <= cfg.point_render_share:
+        return False
+    warnings.warn(
+        f"{root}: the views look drawn from points ({share:.0%} of the pixels are "
+        "pinholes); closing each from its nearest dots (read.point_render = off to keep them)",
+        stacklevel=5,
+    )
+    return True
 
 
 def pose_problem(pose: np.ndarray) -> str | None:

@@ -53,10 +53,34 @@ class ReadConfig:
     turned this many degrees since the last kept frame (e.g. ``(0.1, 8)`` with
     ``frame_step=1``). None = every ``frame_step``-th frame. Range: > 0."""
 
+    point_render: str = "auto"
+    """Views drawn from a point cloud (speckled colour, pinholed depth, see-through dots;
+    ``scene/point_render.py``): ``auto`` closes them when the scan's first frames have
+    more than ``point_render_share`` thin holes, ``on`` always, ``off`` never. Closing
+    gives every pixel the nearest dot's colour and depth within
+    ``point_render_radius``. Only where colour and depth have one size."""
+
+    point_render_radius: int = 6
+    """Pixels (of the depth image) a dot's surface reaches when closing. Range: >= 1."""
+
+    point_render_behind: float = 1.1
+    """A pixel whose depth is more than this factor behind the nearest dot's is a
+    see-through dot and takes the nearer one. Range: >= 1."""
+
+    point_render_share: float = 0.1
+    """``auto``: the share of a frame's pixels that are thin holes (filled by a 3-pixel
+    closing) above which the scan counts as drawn from points (depth cameras: under
+    0.06 on the scans here; dot renders: over 0.16). Range: in [0, 1]."""
+
     def __post_init__(self) -> None:
+        if self.point_render not in ("auto", "on", "off"):
+            raise SceneError(f"point_render {self.point_render!r}: choose auto, on or off")
         check_ranges(
             self,
             {
+                "point_render_radius": ">= 1",
+                "point_render_behind": ">= 1",
+                "point_render_share": "in [0, 1]",
                 "frame_step": ">= 1",
                 "min_frames": ">= 0",
                 "size": "> 0",

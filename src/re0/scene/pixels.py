@@ -107,6 +107,15 @@ def load_color(path: ImageSource, color_k: Intrinsics, proc_k: Intrinsics) -> np
         raise SceneError(f"{path}: corrupt or unreadable colour image ({err})") from err
 
 
+def read_rgb(path: ImageSource) -> np.ndarray:
+    """Decode a colour image at its own size, (h, w, 3) uint8."""
+    try:
+        with open_image(path) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as err:
+        raise SceneError(f"{path}: corrupt or unreadable colour image ({err})") from err
+
+
 def warp_labels(labels: np.ndarray, color_k: Intrinsics, proc_k: Intrinsics) -> np.ndarray:
     """A label image in the colour camera's pixels brought into the processing camera by
     the same map :func:`load_color` resamples the colour with, nearest-neighbour (ids are

@@ -1,0 +1,130 @@
+"""Views rendered from a point cloud: find them, and close their pinholes before the
+mask model sees them.
+
+A scan published as a point cloud with views drawn from its points (every point a
+dot, nearest first) has no surfaces between the dots: the colour is speckled with the
+background colour, the depth is full of pinholes, and through the pinholes show the
+dots of what lies behind (a wall's dots between a chair's). A mask model sees texture
+there, not objects, and splits everything into fragments. Such a view is closed by
+letting every pixel take the nearest surface within a few pixels: the dot with the
+smallest depth in a small disc, for the pixels with no depth and for those whose depth
+lies well behind it (the see-through dots). Real depth cameras leave holes as blobs
+(shadows, glass, range), which a small closing leaves alone; a dot render's holes are
+thin, which is how a scan is told to be one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+#: Bits of the pixel index in the z-buffer key (images up to 4 M pixels).
+_INDEX_BITS = 22
+
+
+def disc(radius: int) -> np.ndarray:
+    """A boolean disc footprint of ``radius`` pixels."""
+    r = int(radius)
+    y, x = np.mgrid[-r : r + 1, -r : r + 1]
+    return np.asarray(x * x + y * y <= r * r)
+
+
+def thin_hole_share(depth: np.ndarray, radius: int = 2) -> float:
+    """Share of the image that is a hole a closing of ``radius`` pixels fills: near 0
+    for a depth camera's frame, a large share for one drawn from points."""
+    valid = np.asarray(depth) > 0
+    closed = ndimage.binary_closing(valid, structure=disc(radius), border_value=1)
+    return float((closed & ~valid).mean())
+
+
+def front_source(depth: np.ndarray, radius: int, behind: float) -> np.ndarray:
+    """For each pixel, the flat index of the pixel it takes colour and depth from.
+
+    The nearest surface is the dot of smallest depth within ``radius`` pixels (a
+    minimum filter over a key of depth and pixel index, so one pass also says which
+    pixel it is). A pixel takes it when it has no depth, or when its own depth exceeds
+    the nearest's by more than the factor ``behind`` (a dot seen through the gaps of a
+    nearer surface); every other pixel keeps its own.
+    """
+    d = np.asarray(depth, np.float64)
+    h, w = d.shape
+    if h * w >= 1 << _INDEX_BITS:
+        raise ValueError(f"image of {w}x{h} pixels is too large to close")
+    index = np.arange(h * w, dtype=np.int64).reshape(h, w)
+    # Depth in tenths of a millimetre orders the dots (ties: the lower pixel index).
+    units = np.round(d * 1e4).astype(np.int64)
+    none = np.iinfo(np.int64).max
+    key = np.where(d > 0, (units << _INDEX_BITS) | index, none)
+    near = ndimage.minimum_filter(key, footprint=disc(radius), mode="constant", cval=none)
+    found = near != none
+    near_depth = np.where(found, near >> _INDEX_BITS, 0) / 1e4
+    take = found & ((d <= 0) | (d > near_depth * behind))
+    source = index.copy()
+    source[take] = near[take] & ((1 << _INDEX_BITS) - 1)
+    return source.ravel()
+
+
+def close_view(
+    color: np.ndarray, depth: np.ndarray, radius: int, behind: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A point-rendered view's colour (h, w, 3) and depth (h, w), same size, with every
+    pixel taken from its nearest surface (:func:`front_source`)."""
+    source = front_source(depth, radius, behind)
+    h, w = depth.shape
+    closed_color = np.asarray(color).reshape(h * w, -1)[source].reshape(color.shape)
+    closed_depth = np.asarray(depth).ravel()[source].reshape(h, w)
+    return closed_color, closed_depth
+
+
+def render_points(
+    points: np.ndarray,
+    values: np.ndarray,
+    pose: np.ndarray,
+    K: np.ndarray,
+    shape: tuple[int, int],
+    size: np.ndarray,
+    max_radius: float = 8.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A view drawn from points, as a scan published as a cloud with rendered views is
+    made (for tests and benchmarks).
+
+    Parameters
+    ----------
+    points : (N, 3) world coordinates
+    values : (N, C) what each point draws (colour, an instance id...)
+    pose : (4, 4) camera-to-world (OpenCV axes)
+    K : (3, 3) intrinsics
+    shape : (h, w) image size
+    size : (N,) each point's disc radius in metres (drawn as 1 to ``max_radius``
+        pixels: 0 draws every point as a dot)
+    max_radius : pixels at most
+
+    Returns
+    -------
+    depth : (h, w) metres of the nearest disc, 0 = none
+    image : (h, w, C) its point's values (0 = none)
+    """
+    h, w = shape
+    world_to_cam = np.linalg.inv(pose)
+    cam = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+    front = cam[:, 2] > 0.05
+    cam, vals, size = cam[front], values[front], np.asarray(size)[front]
+    z = cam[:, 2]
+    u = K[0, 0] * cam[:, 0] / z + K[0, 2]
+    v = K[1, 1] * cam[:, 1] / z + K[1, 2]
+    radius = np.clip(size * K[0, 0] / z, 1.0, max_radius)
+    r = int(np.ceil(radius.max(initial=1.0)))
+    dy, dx = (a[disc(r)].astype(np.float64) for a in np.mgrid[-r : r + 1, -r : r + 1])
+    pi, oi = np.nonzero(np.hypot(dy, dx)[None, :] <= radius[:, None])  # each disc's pixels
+    row = np.round(v[pi] + dy[oi]).astype(np.int64)
+    col = np.round(u[pi] + dx[oi]).astype(np.int64)
+    ok = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+    pix, pz, pv = row[ok] * w + col[ok], z[pi[ok]], vals[pi[ok]]
+    order = np.lexsort((pz, pix))  # per pixel, nearest first
+    pix, pz, pv = pix[order], pz[order], pv[order]
+    first = np.r_[True, pix[1:] != pix[:-1]]
+    depth = np.zeros(h * w)
+    depth[pix[first]] = pz[first]
+    image = np.zeros((h * w, *values.shape[1:]), values.dtype)
+    image[pix[first]] = pv[first]
+    return depth.reshape(h, w), image.reshape((h, w, *values.shape[1:]))

@@ -1,0 +1,121 @@
+"""Views drawn from points: detected by their pinholes, closed from the nearest dots."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.ply import read_ply
+from re0.scene.point_render import close_view, render_points, thin_hole_share
+from re0.scene.readers import open_scene
+from re0.scene.synth import SynthConfig, write_scene
+
+K = np.array([[200.0, 0.0, 80.0], [0.0, 200.0, 60.0], [0.0, 0.0, 1.0]])
+
+
+def _lattice(z: float, half: float, step: float) -> np.ndarray:
+    g = np.arange(-half, half + 1e-9, step)
+    x, y = np.meshgrid(g, g)
+    return np.stack([x.ravel(), y.ravel(), np.full(x.size, z)], axis=1)
+
+
+def test_closing_takes_the_nearest_surface_through_the_pinholes() -> None:
+    """A square 1 m away in front of a wall 2 m away, both drawn as sparse dots: the
+    wall shows through the square's gaps. Closed, the square's pixels are the square
+    (depth and colour) and the wall's the wall."""
+    square = _lattice(1.0, 0.15, 0.02)
+    wall = _lattice(2.0, 1.5, 0.02)
+    points = np.concatenate([square, wall])
+    colour = np.concatenate(
+        [np.tile([250.0, 0, 0], (len(square), 1)), np.tile([0, 0, 250.0], (len(wall), 1))]
+    )
+    depth, image = render_points(points, colour, np.eye(4), K, (120, 160), np.zeros(len(points)))
+    inside = (slice(40, 80), slice(60, 100))  # well inside the square's 60 x 60 pixels
+    raw = depth[inside]
+    assert (raw == 0).mean() > 0.2 and (raw > 1.5).mean() > 0.05  # pinholes, see-through dots
+    assert thin_hole_share(depth) > 0.1
+
+    closed_image, closed_depth = close_view(image.astype(np.uint8), depth, 6, 1.1)
+    assert np.allclose(closed_depth[inside], 1.0, atol=0.01)
+    assert (closed_image[inside] == [250, 0, 0]).all()
+    far = (slice(0, 20), slice(0, 30))  # wall only
+    assert np.allclose(closed_depth[far], 2.0, atol=0.05)
+    assert (closed_image[far] == [0, 0, 250]).all()
+
+
+def test_a_depth_cameras_holes_are_not_thin() -> None:
+    """Shadows and glass leave blobs: a closing fills almost nothing."""
+    depth = np.full((120, 160), 2.0)
+    depth[30:70, 40:90] = 0.0  # a window
+    depth[100:, :20] = 0.0  # out of range
+    rng = np.random.default_rng(0)
+    depth[rng.integers(0, 120, 40), rng.integers(0, 160, 40)] = 0.0  # a few dropouts
+    assert thin_hole_share(depth) < 0.01
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A small synthetic room, and the same room with its views drawn again from a
+    third of its cloud's points as dots (its cloud and poses kept)."""
+    base = tmp_path_factory.mktemp("point_render")
+    cfg = SynthConfig(seed=1, frames=12, color_size=(240, 320), depth_size=(240, 320))
+    room = write_scene(base / "room", cfg)
+    dots = base / "dots"
+    shutil.copytree(room, dots)
+    (dots / "room_vh_clean_2.ply").rename(dots / "dots_vh_clean_2.ply")
+    points, colours = read_ply(dots / "dots_vh_clean_2.ply")
+    k = np.loadtxt(room / "intrinsic" / "intrinsic_depth.txt")
+    sub = slice(None, None, 3)
+    for pose_file in sorted((room / "pose").glob("*.txt")):
+        depth, image = render_points(
+            points[sub], colours[sub].astype(np.float64), np.loadtxt(pose_file), k,
+            (240, 320), np.zeros(len(points[sub])),
+        )  # fmt: skip
+        fid = pose_file.stem
+        Image.fromarray(image.astype(np.uint8)).save(dots / "color" / f"{fid}.jpg", quality=95)
+        Image.fromarray(np.round(depth * 1000).astype(np.uint16)).save(
+            dots / "depth" / f"{fid}.png"
+        )
+    return room, dots
+
+
+def _open(folder: Path, mode: str = "auto") -> tuple[object, list[str]]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = open_scene(folder, ReadConfig(frame_step=1, point_render=mode), SourceConfig())
+    return scene, [str(w.message) for w in caught if "drawn from points" in str(w.message)]
+
+
+def test_a_dot_rendered_scan_is_closed_once_found(rooms: tuple[Path, Path]) -> None:
+    room, dots = rooms
+    scene, said = _open(dots)
+    assert len(said) == 1 and str(dots) in said[0]
+    off, said_off = _open(dots, "off")
+    assert not said_off
+    fid = scene.frame_ids[5]
+    closed, raw = scene.load_frame(fid), off.load_frame(fid)
+    assert (raw.depth == 0).mean() > 0.15
+    assert (closed.depth == 0).mean() < 0.5 * (raw.depth == 0).mean()
+    # Where the raw view had a dot, nearer than anything around it, the closing kept it.
+    assert np.isin(closed.depth[closed.depth > 0], raw.depth[raw.depth > 0]).all()
+
+
+def test_a_depth_camera_scan_is_read_as_it_was(rooms: tuple[Path, Path]) -> None:
+    room, _ = rooms
+    scene, said = _open(room)
+    assert not said
+    off, _ = _open(room, "off")
+    for fid in scene.frame_ids[::4]:
+        a, b = scene.load_frame(fid), off.load_frame(fid)
+        assert np.array_equal(a.depth, b.depth) and np.array_equal(a.color, b.color)
+
+
+def test_point_render_setting_is_checked() -> None:
+    with pytest.raises(Exception, match="point_render"):
+        ReadConfig(point_render="sometimes")
