@@ -9,9 +9,12 @@ Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once un
 system temp folder), ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
 views and approximate ground truth), and either as a mesh-free scan (``fused-synthS``,
 ``fused-scene0470_00``: noisy poses and depth, the cloud fused from the frames, ground
-truth by nearest point; :func:`fused_scene`). Every row is one ``re0 segment`` run
-(:func:`re0.run.segment_scene` with the variant's :class:`re0.config.RunConfig`, no
-embedder, into a temporary folder), scored on its submission (instances and unions).
+truth by nearest point; :func:`fused_scene`) or with its views drawn again from its
+points (``points-BASE``: each point a disc that closes the surface; ``dots-BASE``: each
+point a dot, speckled views with pinholes; :func:`points_scene`). Every row is one
+``re0 segment`` run (:func:`re0.run.segment_scene` with the variant's
+:class:`re0.config.RunConfig`, no embedder, into a temporary folder), scored on its
+submission (instances and unions).
 Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-graph`` (a mesh's superpoints from the point graph instead
@@ -21,7 +24,9 @@ rough for the graph), ``re0-nosplit`` (no depth-seam mask split), ``re0-nocorner
 planar-instance cleanup), ``re0-nounions`` (no union proposals), ``re0-parts``
 (with the part penalty on the instance scores, off by default), ``re0-novis`` (no
 visibility weight), ``re0-noneighbours`` (no neighbour penalty), ``re0-oldscores``
-(neither, 0.7.0's scores), ``re0-nomerge``, ``re0-poses`` (with the per-frame pose
+(neither, 0.7.0's scores), ``re0-nomerge``, ``re0-noaffinity`` (no superpoint affinity
+clustering after the merge), ``re0-affinity-sp`` (the clustering from single superpoints
+instead of the merge's instances, SAI3D's start), ``re0-poses`` (with the per-frame pose
 refinement always on, ``--refine-poses``; by default the re0 variants run the pose check,
 which switches it on only when the poses sit off the cloud, as ``re0 segment`` does;
 such rows end in ``poses refined``); ``--set key.path=value`` (a
@@ -248,8 +253,8 @@ VARIANTS: dict[str, tuple[str, dict[str, object]]] = {
     "re0-graph": ("re0", {"superpoints.mesh_segments": False}),
     "re0-nofused": ("re0", {"superpoints.fused_segments": False}),
     "re0-nomerge": ("re0", {"merge.enabled": False}),
-    "re0-affinity": ("re0", {"affinity.enabled": True}),
-    "re0-affinity-merged": ("re0", {"affinity.enabled": True, "affinity.start": "merged"}),
+    "re0-noaffinity": ("re0", {"affinity.enabled": False}),
+    "re0-affinity-sp": ("re0", {"affinity.start": "superpoints"}),
     "re0-poses": ("re0", {"refine_poses": "on"}),
     "re0-nosplit": ("re0", {"hygiene.split_depth_edges": False}),
     "re0-nocorners": ("re0", {"hygiene.split_corners": False}),

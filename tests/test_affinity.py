@@ -11,7 +11,7 @@ from re0.lift.affinity import (
     AffinityConfig,
     _mutual_best,
     cluster_superpoints,
-    superpoint_majority,
+    merged_fragments,
     superpoint_pairs,
 )
 from re0.lift.merge import FrameObservation
@@ -98,12 +98,18 @@ def test_mutual_best_pairs_only() -> None:
     assert _mutual_best(np.array([[0, 1], [0, 2]]), np.array([0.7, 0.7]), 3).tolist() == [0]
 
 
-def test_superpoint_majority_groups_by_label_and_leaves_unlabelled_alone() -> None:
-    seg = np.array([0, 0, 0, 1, 1, 2, 2, 3])
-    lab = np.array([5, 5, 0, 5, 5, 0, 0, 7])
-    major = superpoint_majority(lab, seg)
-    assert major[0] == major[1] == 5 and major[3] == 7
-    assert major[2] not in (5, 7)
+def test_merged_fragments_take_back_bled_borders_and_keep_objects_on_a_surface() -> None:
+    # Superpoints 0-2 hold instance 5 (a chair, 9 points), 3 holds 7's 2 points that
+    # bled onto the chair's superpoint 2 besides 7's 8 points of its own in 4; 5 is a
+    # uniform wall under two whole objects (8 and 9); 6 is never labelled.
+    seg = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3, 3, 3, 5, 5, 5, 5, 6, 6])
+    lab = np.array([5, 5, 5, 5, 5, 5, 5, 5, 5, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 8, 8, 9, 9, 0, 0])
+    pieces, start = merged_fragments(lab, seg, 0.5)
+    region = start[pieces]
+    assert (region[:11] == 5).all()  # the bled border is the chair's again
+    assert (region[11:19] == 7).all()
+    assert (region[19:21] == 8).all() and (region[21:23] == 9).all()  # both kept
+    assert region[23] == region[24] and region[23] not in (5, 7, 8, 9)
 
 
 def test_config_is_checked() -> None:

@@ -245,6 +245,7 @@ MASKS = {kind: _mask_bytes(kind) for kind in ("png", "npy", "npz", "json")}
 @FUZZ
 @given(kind=st.sampled_from(sorted(MASKS)), hurt=damages)
 @example(kind="npz", hurt=("overwrite", 0.796875, b"\x01"))  # an unknown compression method
+@example(kind="json", hurt=("overwrite", 0.875, b"\xc2\x80"))  # RLE counts not ASCII
 def test_a_damaged_mask_file_reads_or_is_a_one_line_error(
     kind: str, hurt: tuple[str, float, bytes]
 ) -> None:

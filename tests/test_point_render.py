@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from re0.evaluation.scannet import read_gt
+from re0.masks.providers import OracleProvider
 from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.ply import read_ply
-from re0.scene.point_render import close_view, render_points, thin_hole_share
+from re0.scene.point_render import close_labels, close_view, render_points, thin_hole_share
 from re0.scene.readers import open_scene
 from re0.scene.synth import SynthConfig, write_scene
 
@@ -41,12 +43,17 @@ def test_closing_takes_the_nearest_surface_through_the_pinholes() -> None:
     assert (raw == 0).mean() > 0.2 and (raw > 1.5).mean() > 0.05  # pinholes, see-through dots
     assert thin_hole_share(depth) > 0.1
 
-    closed_image, closed_depth = close_view(image.astype(np.uint8), depth, 6, 1.1)
+    closed_image, closed_depth, source = close_view(image.astype(np.uint8), depth, 6, 1.1)
     assert np.allclose(closed_depth[inside], 1.0, atol=0.01)
     assert (closed_image[inside] == [250, 0, 0]).all()
     far = (slice(0, 20), slice(0, 30))  # wall only
     assert np.allclose(closed_depth[far], 2.0, atol=0.05)
     assert (closed_image[far] == [0, 0, 250]).all()
+    # Masks drawn on the raw view close the same way: the square's label fills it.
+    labels = np.where(depth > 1.5, 2, np.where(depth > 0, 1, 0))
+    closed_labels = close_labels(labels, source)
+    assert (closed_labels[inside] == 1).all() and (closed_labels[far] == 2).all()
+    assert np.array_equal(close_labels(labels[:60], source), labels[:60])  # another size
 
 
 def test_a_depth_cameras_holes_are_not_thin() -> None:
@@ -69,19 +76,26 @@ def rooms(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     dots = base / "dots"
     shutil.copytree(room, dots)
     (dots / "room_vh_clean_2.ply").rename(dots / "dots_vh_clean_2.ply")
+    (dots / "gt" / "room.txt").rename(dots / "gt" / "dots.txt")
     points, colours = read_ply(dots / "dots_vh_clean_2.ply")
+    gt = read_gt(dots / "gt" / "dots.txt")
     k = np.loadtxt(room / "intrinsic" / "intrinsic_depth.txt")
     sub = slice(None, None, 3)
+    # Colour and a ground-truth instance per point, drawn together (as the masks of a
+    # scan published with its views would be).
+    ids = np.unique(gt, return_inverse=True)[1].ravel() + 1
+    values = np.concatenate([colours, ids[:, None]], axis=1).astype(np.float64)
     for pose_file in sorted((room / "pose").glob("*.txt")):
         depth, image = render_points(
-            points[sub], colours[sub].astype(np.float64), np.loadtxt(pose_file), k,
-            (240, 320), np.zeros(len(points[sub])),
+            points[sub], values[sub], np.loadtxt(pose_file), k, (240, 320),
+            np.zeros(len(points[sub])),
         )  # fmt: skip
         fid = pose_file.stem
-        Image.fromarray(image.astype(np.uint8)).save(dots / "color" / f"{fid}.jpg", quality=95)
-        Image.fromarray(np.round(depth * 1000).astype(np.uint16)).save(
-            dots / "depth" / f"{fid}.png"
-        )
+        rgb, drawn = image[..., :3].astype(np.uint8), image[..., 3].astype(np.uint16)
+        Image.fromarray(rgb).save(dots / "color" / f"{fid}.jpg", quality=95)
+        mm = np.round(depth * 1000).astype(np.uint16)
+        Image.fromarray(mm).save(dots / "depth" / f"{fid}.png")
+        Image.fromarray(drawn).save(dots / "gt_masks" / f"{fid}.png")
     return room, dots
 
 
@@ -104,6 +118,24 @@ def test_a_dot_rendered_scan_is_closed_once_found(rooms: tuple[Path, Path]) -> N
     assert (closed.depth == 0).mean() < 0.5 * (raw.depth == 0).mean()
     # Where the raw view had a dot, nearer than anything around it, the closing kept it.
     assert np.isin(closed.depth[closed.depth > 0], raw.depth[raw.depth > 0]).all()
+
+
+def test_masks_drawn_on_the_raw_views_are_closed_with_them(rooms: tuple[Path, Path]) -> None:
+    """The scan's own ground-truth masks, drawn on the dotted views, come out closed
+    like the views: an object's label reaches the pixels its closed depth covers."""
+    _, dots = rooms
+    scene, _ = _open(dots)
+    off, _ = _open(dots, "off")
+    fid = scene.frame_ids[5]
+    closed, raw = (
+        OracleProvider(scene)(scene.load_frame(fid)),
+        OracleProvider(off)(off.load_frame(fid)),
+    )
+    frame = scene.load_frame(fid)
+    assert (raw == 0).mean() > 0.15
+    assert (closed == 0).mean() < 0.5 * (raw == 0).mean()
+    # Where the closed view has depth, it has a mask (the two came from the same dots).
+    assert (closed[frame.depth > 0] > 0).mean() > 0.97
 
 
 def test_a_depth_camera_scan_is_read_as_it_was(rooms: tuple[Path, Path]) -> None:

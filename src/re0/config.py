@@ -138,6 +138,7 @@ class RunConfig:
             cfg.filter.size_scale = 0.0
             cfg.filter.visibility_weight = False
             cfg.superpoints.enabled = False
+            cfg.affinity.enabled = False
             cfg.hygiene.split_depth_edges = False
             cfg.hygiene.split_corners = False
             cfg.planes.enabled = False

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from re0.arrays import PointGrid, unique_ids
 from re0.config import RunConfig
-from re0.lift.affinity import cluster_superpoints, superpoint_majority, superpoint_pairs
+from re0.lift.affinity import cluster_superpoints, merged_fragments, superpoint_pairs
 from re0.lift.align import AlignConfig, align
 from re0.lift.filter import (
     fill_grid,
@@ -523,13 +523,14 @@ def end_stages(
     affinity = cfg.affinity
     clustered = affinity.enabled and superpoint_source in affinity.sources
     if segments is not None and clustered and np.bincount(segments).max() > 1:
-        start, before = None, 0.0
+        pieces, start, before = segments, None, 0.0
         if affinity.start == "merged":
             votes, merged, n_before, iters = _aligned_merge(lifter, segments, smoothing)
-            start, before = superpoint_majority(merged, segments), seconds["merge"]
+            pieces, start = merged_fragments(merged, segments, affinity.own_share)
+            before = seconds["merge"]
         t0 = time.perf_counter()
-        pairs = superpoint_pairs(points, segments, affinity.contact_voxel, contact_cells)
-        merged, iters = cluster_superpoints(segments, observations, pairs, affinity, start)
+        pairs = superpoint_pairs(points, pieces, affinity.contact_voxel, contact_cells)
+        merged, iters = cluster_superpoints(pieces, observations, pairs, affinity, start)
         n_before = int(np.unique(segments).size) if start is None else n_before
         seconds["merge"] = before + time.perf_counter() - t0
     else:

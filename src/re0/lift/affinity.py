@@ -18,6 +18,19 @@ pair passes; then the next, lower threshold. Recounting is what keeps a chain of
 pairwise-similar neighbours (a row of chairs, a couch and its pillows) from collapsing
 into one: once two parts are one region, a view that shows that region under one mask
 and the next part under another counts against the merge.
+
+Two starts (``AffinityConfig.start``):
+
+- ``merged`` (re0's default): the alignment and the mask-based merge run first, and each
+  superpoint starts in the region of its majority instance (a superpoint mostly
+  unlabelled starts alone). So every instance's border is a superpoint border: a
+  mask's edge a few pixels off, which the per-point votes keep, no longer decides
+  where an object stops (the gain measured, ``docs/quality.md``). The clustering then
+  merges regions further where the views agree. Where an instance lies mostly inside
+  one superpoint (objects on one uniform surface), its part stays its own.
+- ``superpoints``: every superpoint starts alone, as SAI3D does; the alignment's labels
+  are not used. It needs superpoints of object-part size (mesh segments): on the point
+  graph's (most points their own) it leaves objects in pieces.
 """
 
 from __future__ import annotations
@@ -35,17 +48,18 @@ from re0.lift.unions import touching_pairs
 
 @dataclass
 class AffinityConfig:
-    """Superpoint affinity clustering (``lift/affinity.py``), instead of the alignment's
-    running labels, the superpoint smoothing and the mask-based merge."""
+    """Superpoint affinity clustering (``lift/affinity.py``): after the mask-based merge
+    (``start = merged``), or instead of the alignment's labels, the superpoint smoothing
+    and the merge (``start = superpoints``)."""
 
-    enabled: bool = False
-    """Cluster superpoints by multi-view mask affinity. Needs superpoints (a scene whose
-    superpoints are single points runs the alignment and merge as before)."""
+    enabled: bool = True
+    """Cluster superpoints by multi-view mask affinity (re0; off in ``--method paper``).
+    Needs superpoints from one of ``sources``; elsewhere the merge's instances stand."""
 
     thresholds: tuple[float, ...] = (0.9, 0.8, 0.7, 0.6, 0.5)
     """The progressive affinity thresholds, highest first: at each, mutually best
     neighbours above it merge until none is left. The last is the stopping rule.
-    Range: each in [0, 1]."""
+    Range: in [0, 1]."""
 
     k_seen: float = 0.1
     """A region counts as seen in a view when more than this share of its points is
@@ -62,7 +76,7 @@ class AffinityConfig:
     """Superpoints are neighbours when their points share a cell of this size (metres).
     Range: > 0."""
 
-    min_masked: float = 0.3
+    min_masked: float = 0.15
     """A final region is an instance only when at least this share of its visible
     points (over all views) lies on a mask; the rest stay unassigned. Range: in [0, 1]."""
 
@@ -79,26 +93,31 @@ class AffinityConfig:
     segments of a noisy fused cloud cross object boundaries, so a scan with those runs
     the alignment and merge alone."""
 
-    start: str = "superpoints"
-    """What the regions start from: ``superpoints`` (each its own region) or ``merged``
-    (the superpoints grouped by the majority instance of the alignment and merge, which
-    then run first; the clustering only merges further)."""
+    own_share: float = 0.5
+    """``merged``: each superpoint starts in its majority instance, except the part of
+    an instance holding at least this share of that instance's points, which stays that
+    instance's (a uniform surface under whole objects keeps them). Range: in [0, 1]."""
+
+    start: str = "merged"
+    """What the regions start from: ``merged`` (the superpoints grouped by the majority
+    instance of the alignment and merge, which run first; the clustering only merges
+    further) or ``superpoints`` (each its own region; SAI3D)."""
 
     def __post_init__(self) -> None:
         self.thresholds = tuple(float(t) for t in self.thresholds)
         self.sources = tuple(str(v) for v in self.sources)
         if self.start not in ("superpoints", "merged"):
             raise ValueError(f"affinity.start {self.start!r}: choose superpoints or merged")
-        if any(not 0.0 <= t <= 1.0 for t in self.thresholds):
-            raise ValueError(f"affinity.thresholds {self.thresholds}: each must be in [0, 1]")
         check_ranges(
             self,
             {
+                "thresholds": "in [0, 1]",
                 "k_seen": "in [0, 1]",
                 "min_seen_points": ">= 1",
                 "min_views": ">= 1",
                 "contact_voxel": "> 0",
                 "min_masked": "in [0, 1]",
+                "own_share": "in [0, 1]",
                 "max_rounds": ">= 1",
             },
         )
@@ -169,21 +188,40 @@ def superpoint_pairs(
     return pairs - 1
 
 
-def superpoint_majority(labels: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """(S,) each superpoint's most frequent label (0 counts like any label): a
-    starting region per superpoint, where unlabelled superpoints each start alone."""
+def merged_fragments(
+    labels: np.ndarray, segments: np.ndarray, own_share: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The merge's instances on superpoints: the pieces the clustering starts from.
+
+    Each superpoint goes to its most frequent label (0 counts like any label), except
+    the part of an instance that holds at least ``own_share`` of that instance's
+    points: that part stays a piece of its own. So a mask's border that bled onto the
+    next superpoint is taken back, while a surface under whole objects (a uniform wall
+    with a poster on it) keeps them.
+
+    Returns
+    -------
+    pieces : (N,) int64 piece of each point, 0..P-1
+    start : (P,) int64 the starting region of each piece: its label, or for an
+        unlabelled piece an id of its own past the labels.
+    """
     seg = np.asarray(segments, np.int64)
     lab = np.asarray(labels, np.int64)
     n_seg = int(seg.max(initial=-1)) + 1
     span = int(lab.max(initial=0)) + 1
-    codes, counts = np.unique(seg * span + lab, return_counts=True)
-    ids, best, _ = group_max(codes // span, codes % span, counts)
+    codes, inverse, counts = np.unique(seg * span + lab, return_inverse=True, return_counts=True)
+    ids, best, _ = group_max(codes // span, codes % span, counts, presorted=True)
     major = np.zeros(n_seg, np.int64)
     major[ids] = best
-    # Unlabelled superpoints get ids past the labels, one each.
-    alone = major == 0
-    major[alone] = span + np.arange(int(alone.sum()))
-    return major
+    pair_label = codes % span
+    size = np.bincount(lab, minlength=span)
+    own = (pair_label > 0) & (counts >= own_share * size[pair_label])
+    pair_piece = np.where(own, codes, (codes // span) * span + major[codes // span])
+    uniq, pieces = np.unique(pair_piece[inverse.ravel()], return_inverse=True)
+    start = uniq % span
+    alone = start == 0
+    start[alone] = span + np.arange(int(alone.sum()))
+    return pieces.ravel().astype(np.int64), start
 
 
 def _region_stats(
@@ -268,7 +306,8 @@ def cluster_superpoints(
 
     Parameters
     ----------
-    segments : (N,) int superpoint of each point, 0..S-1
+    segments : (N,) int superpoint (or piece, :func:`merged_fragments`) of each point,
+        0..S-1
     observations : the per-view sparse projections with their (cleaned) mask ids
     pairs : (E, 2) neighbouring superpoints (:func:`superpoint_pairs`)
     cfg : AffinityConfig

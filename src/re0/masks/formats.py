@@ -164,6 +164,8 @@ def read_rle_json(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
         if isinstance(counts, list):
             # Uncompressed RLE (amg.py's uncompressed_rle mode): pycocotools compresses it.
             rles.append(mask_utils.frPyObjects({"size": [h, w], "counts": counts}, h, w))
+        elif not counts.isascii():  # COCO's compressed counts are printable ASCII
+            raise SceneError(f"{path}: mask {i}'s RLE counts are not ASCII")
         else:
             rles.append({"size": [h, w], "counts": counts.encode("ascii")})
     sizes = {tuple(r["size"]) for r in rles}

@@ -24,6 +24,7 @@ from re0.masks.cache import CachedProvider, read_label_png, write_label_png
 from re0.masks.formats import is_transposed, list_mask_files, mask_files, read_mask_file
 from re0.registry import DEFAULT_MASKS, MASK_PROVIDERS, MaskProviderSpec, split_spec
 from re0.scene.pixels import resize_nearest, warp_labels
+from re0.scene.point_render import close_labels
 from re0.scene.types import Frame, Scene, SceneError
 
 
@@ -105,7 +106,9 @@ class PrecomputedProvider(ProviderBase):
         path = self.files.get(frame.index)
         if path is None:
             raise SceneError(f"{self.folder / f'{frame.index}.png'}: mask image missing")
-        return fit_labels(read_mask_file(path, frame.shape), frame, path, self.depth_grid)
+        # Masks drawn on a raw point-rendered view are closed as the view was.
+        labels = close_labels(read_mask_file(path, frame.shape), frame.closing)
+        return fit_labels(labels, frame, path, self.depth_grid)
 
     def cache_key(self) -> str:
         return _key(self.name, None)

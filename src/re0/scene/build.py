@@ -87,7 +87,9 @@ def build_scene(
         except SceneError:  # a damaged frame says so when it is used, not here
             return None
 
-    probed = [probe_depth(f) for f in _probe(list(kept))] if cfg.point_render == "auto" else []
+    # The first frame tells how the views were made (its depth is decoded for the sizes
+    # already; a container keeps it, so nothing more is read).
+    probed = [probe_depth(next(iter(kept)))] if cfg.point_render == "auto" else []
     depths = [d for d in probed if d is not None]
     closing = csize == dsize and _point_rendered(cfg, depths, root)
 
@@ -96,12 +98,14 @@ def build_scene(
         color_k, depth_k = e.cameras(csize, dsize) if e.cameras is not None else shared
         proc_k = depth_k.scaled(w, h)
         color_src: ImageSource = e.color
+        source = None
         if closing:
-            color, depth = close_view(
+            color, depth, source = close_view(
                 read_rgb(e.color), native_depth(e), cfg.point_render_radius,
                 cfg.point_render_behind,
             )  # fmt: skip
             depth = resize_nearest(depth, (h, w))
+            # The crops of later stages (semantics) see the closed view too.
             color_src = FrameBlob(str(e.color), lambda: color)
         else:
             depth = load_depth_any(
@@ -113,8 +117,9 @@ def build_scene(
             depth=depth,
             pose=pose,
             intrinsics=proc_k,
-            color_path=e.color,
+            color_path=color_src,
             color_intrinsics=color_k,
+            closing=source,
         )
 
     return Scene(
@@ -129,15 +134,10 @@ def build_scene(
     )
 
 
-def _probe(frame_ids: list[int], n: int = 3) -> list[int]:
-    """A few frames spread over the scan, to tell how its views were made."""
-    picks = np.linspace(0, len(frame_ids) - 1, min(n, len(frame_ids))).round().astype(int)
-    return [frame_ids[i] for i in sorted(set(picks.tolist()))]
-
-
 def _point_rendered(cfg: ReadConfig, depths: list[np.ndarray], root: Path) -> bool:
-    """Whether the scan's views are closed as drawn from points (``cfg.point_render``);
-    says so once when ``auto`` finds they are."""
+    """Whether the scan's views are closed as drawn from points (``cfg.point_render``;
+    ``auto`` judges by ``depths``, the first frame's); says so when ``auto`` finds they
+    are."""
     if cfg.point_render != "auto":
         return cfg.point_render == "on"
     if not depths:

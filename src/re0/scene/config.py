@@ -55,7 +55,7 @@ class ReadConfig:
 
     point_render: str = "auto"
     """Views drawn from a point cloud (speckled colour, pinholed depth, see-through dots;
-    ``scene/point_render.py``): ``auto`` closes them when the scan's first frames have
+    ``scene/point_render.py``): ``auto`` closes them when the scan's first frame has
     more than ``point_render_share`` thin holes, ``on`` always, ``off`` never. Closing
     gives every pixel the nearest dot's colour and depth within
     ``point_render_radius``. Only where colour and depth have one size."""

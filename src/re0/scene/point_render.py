@@ -66,14 +66,23 @@ def front_source(depth: np.ndarray, radius: int, behind: float) -> np.ndarray:
 
 def close_view(
     color: np.ndarray, depth: np.ndarray, radius: int, behind: float
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A point-rendered view's colour (h, w, 3) and depth (h, w), same size, with every
-    pixel taken from its nearest surface (:func:`front_source`)."""
+    pixel taken from its nearest surface, and that source (:func:`front_source`, as an
+    (h, w) array: :func:`close_labels` closes masks drawn on the raw view with it)."""
     source = front_source(depth, radius, behind)
     h, w = depth.shape
     closed_color = np.asarray(color).reshape(h * w, -1)[source].reshape(color.shape)
     closed_depth = np.asarray(depth).ravel()[source].reshape(h, w)
-    return closed_color, closed_depth
+    return closed_color, closed_depth, source.reshape(h, w)
+
+
+def close_labels(labels: np.ndarray, source: np.ndarray | None) -> np.ndarray:
+    """A label image drawn on a raw point-rendered view, closed as its view was
+    (unchanged when there is no closing or the sizes differ)."""
+    if source is None or labels.shape != source.shape:
+        return labels
+    return labels.ravel()[source.ravel()].reshape(labels.shape)
 
 
 def render_points(
