@@ -10,6 +10,12 @@ Usage::
 
     python benchmarks/bench_masks.py [--scene DIR] [--step 10] [--size 240x320]
         [--out /tmp/re0_bench/masks_contact.png] [--set field=value ...] [--with-3d]
+        [--prompts grid,scene]
+
+``--prompts grid,scene`` times the grid prompts and the 3D prompts
+(``SamConfig.prompts = scene``: points of the scan's cloud seen by each frame) one after
+the other on the same frames, read through the scan reader (real depth and poses), in
+one run; the contact sheet shows the last.
 
 ``--with-3d`` adds a third panel per frame: the instances of ``re0 segment`` (CLI
 defaults) seen from that frame, so the sheet shows the masks and what the 3D stages made
@@ -147,17 +153,54 @@ def main(argv: list[str] | None = None) -> int:
         help="also segment the scan (CLI defaults, masks cached) and show its 3D instances "
         "from the same frames as a third panel (what the 3D stages make of the masks)",
     )
+    ap.add_argument(
+        "--prompts",
+        default="",
+        help="comma-separated SamConfig.prompts modes to time one after the other "
+        "(grid,scene), on frames with real depth and poses",
+    )
     args = ap.parse_args(argv)
     if args.out.suffix.lower() != ".png":
         args.out = args.out / "masks_contact.png"
     h, w = (int(v) for v in args.size.lower().split("x"))
-    frames = load_frames(args.scene, args.step, (h, w))
+    modes = [m for m in args.prompts.split(",") if m]
+    points = None
+    if modes:
+        from re0.config import RunConfig
+        from re0.run import open_scan
+
+        run = RunConfig(masks="sam", embedder="none").with_values(
+            {"read.frame_step": args.step, "read.min_frames": 0, "read.size": [h, w]}
+        )
+        scan = open_scan(args.scene, run)
+        frames = [scan.load_frame(i) for i in scan.frame_ids]
+        points = scan.points
+    else:
+        frames = load_frames(args.scene, args.step, (h, w))
     if args.limit:
         frames = frames[: args.limit]
-    cfg = dataclasses.replace(SamConfig(), **parse_set(args.set))  # type: ignore[arg-type]
+    base = dataclasses.replace(SamConfig(), **parse_set(args.set))  # type: ignore[arg-type]
+    for mode in modes or [base.prompts]:
+        cfg = dataclasses.replace(base, prompts=mode)
+        labels = time_masks(args, frames, cfg, points)
+    instances = None
+    if args.with_3d:
+        instances = instances_in_frames(args.scene, args.step, (h, w), cfg)[: len(frames)]
+    contact_sheet(frames, labels, args.out, cols=3 if args.with_3d else 4, instances=instances)
+    print(f"contact sheet: {args.out}")
+    return 0
+
+
+def time_masks(
+    args: argparse.Namespace, frames: list[Frame], cfg: SamConfig, points: np.ndarray | None
+) -> list[np.ndarray]:
+    """Time ``cfg``'s masks on ``frames`` and print the table; returns the label images."""
+    h, w = frames[0].shape
     # The provider itself, not a run: this benchmark times the masks alone (no cache, no
     # 3D stages); --with-3d segments through re0.run.segment_scene.
     prov = SamProvider(cfg)
+    if cfg.prompts == "scene" and points is not None:
+        prov.use_scene(points)
     k = prov.frames_per_encoder
     prov.predict_batch(frames[:k])  # warm-up: ORT allocates buffers on the first run
     per_frame: list[float] = []
@@ -180,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     cpu_per_frame = (time.process_time() - cpu0) / len(frames) / cfg.threads
     n = len(frames)
     counts = [len(np.unique(lab[lab > 0])) for lab in labels]
-    print(f"scene {args.scene.name}, {n} frames (step {args.step}) at {h}x{w}, {k} frames/encoder")
+    print(f"scene {args.scene.name}, {n} frames (step {args.step}) at {h}x{w}, {k} frames/encoder, "
+          f"prompts {cfg.prompts}")  # fmt: skip
     print(f"config: {cfg}")
     print(f"{'metric':<28}{'value':>10}")
     print(f"{'mean s/frame':<28}{np.mean(per_frame):>10.3f}")
@@ -192,12 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'prompts/frame':<28}{tot['prompts'] / n:>10.1f}")
     print(f"{'masks/frame (mean)':<28}{np.mean(counts):>10.1f}")
     print(f"{'masks/frame (min-max)':<28}{f'{min(counts)}-{max(counts)}':>10}")
-    instances = None
-    if args.with_3d:
-        instances = instances_in_frames(args.scene, args.step, (h, w), cfg)[: len(frames)]
-    contact_sheet(frames, labels, args.out, cols=3 if args.with_3d else 4, instances=instances)
-    print(f"contact sheet: {args.out}")
-    return 0
+    return labels
 
 
 if __name__ == "__main__":

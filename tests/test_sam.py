@@ -375,3 +375,31 @@ def test_extra_prompts_on_real_frames(provider: sam.SamProvider) -> None:
     assert base.cache_key() != no_gaps.cache_key()
     for lab in out:
         assert lab.shape == (240, 320) and len(np.unique(lab)) >= 4
+
+
+def test_scene_prompts_are_the_cloud_points_a_frame_sees() -> None:
+    """3D prompts: the cloud's cell means, projected where the depth test passes, none
+    behind a nearer surface; they key the cache, and a frame seeing none has the grid."""
+    _models_or_skip()
+    cfg = sam.SamConfig(prompts="scene", prompt_voxel=0.2, max_prompts=500)
+    prov = sam.SamProvider(cfg)
+    g = np.linspace(-0.99, 0.99, 41)
+    x, y = np.meshgrid(g, g)
+    wall = np.stack([x.ravel(), y.ravel(), np.full(x.size, 2.0)], 1)  # 2 m ahead
+    prov.use_scene(wall)
+    assert prov.scene_prompts is not None and len(prov.scene_prompts) == 100  # 10 x 10 cells
+    assert prov.frame_inputs == ("color", "depth", "intrinsics", "pose")
+    intr = Intrinsics(160.0, 160.0, 160.0, 120.0, 320, 240)
+    color = np.full((240, 320, 3), 128, np.uint8)
+    seen = Frame(0, color, np.full((240, 320), 2.0, np.float32), np.eye(4), intr)
+    xy = prov._frame_prompts(seen)
+    # The wall spans +-1 m at 2 m: +-80 px around the centre; every cell is in view.
+    assert len(xy) == 100
+    assert (np.abs(xy[:, 0] - 160) <= 81).all() and (np.abs(xy[:, 1] - 120) <= 81).all()
+    hidden = Frame(0, color, np.full((240, 320), 1.0, np.float32), np.eye(4), intr)
+    assert len(prov._frame_prompts(hidden)) == 0  # a nearer surface hides them all
+    assert prov.cache_key() != sam.SamProvider(sam.SamConfig(prompts="scene")).cache_key()
+    grid_only = sam.SamProvider()
+    assert grid_only.cache_key() == sam.SamProvider(sam.SamConfig()).cache_key()
+    with pytest.raises(SceneError, match="prompts"):
+        sam.SamConfig(prompts="everywhere")

@@ -147,6 +147,7 @@ class RunConfig:
             cfg.unions.part_penalty = 0.0
             cfg.structure.enabled = False
             cfg.read.min_frames = 0
+            cfg.read.point_render = "off"
         return cfg
 
     def to_dict(self) -> dict[str, Any]:

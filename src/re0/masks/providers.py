@@ -303,7 +303,10 @@ class ClassicalProvider(ProviderBase):
 def _sam(arg: str | None, scene: Scene, cfg: Any) -> MaskProvider:
     from re0.masks.sam import make_sam_provider
 
-    return make_sam_provider(cfg.sam if cfg is not None else None)
+    provider = make_sam_provider(cfg.sam if cfg is not None else None)
+    if provider.config.prompts == "scene":
+        provider.use_scene(scene.points)
+    return provider
 
 
 def _sam_present() -> bool:

@@ -158,6 +158,24 @@ class SamConfig:
     """...when it has at most this share of the host's area: objects on a surface are small
     next to it, the coloured parts of one object (bedding on a bed) are not. Range: in [0, 1]."""
 
+    prompts: str = "grid"
+    """Where the point prompts go: ``grid`` (the ``grid`` over each frame) or ``scene``
+    (3D prompts, after SAMPro3D: points of the scan's cloud, one per ``prompt_voxel``
+    cell, prompted in every frame whose depth test sees them, so one prompt asks for the
+    same surface in every view; a frame seeing none falls back to the grid)."""
+
+    prompt_voxel: float = 0.25
+    """``scene``: metres per prompt cell (the mean of the cloud's points in it).
+    Range: > 0."""
+
+    prompt_depth_tol: float = 0.05
+    """``scene``: a prompt is seen when its depth is within this many metres of the
+    frame's depth at its pixel. Range: > 0."""
+
+    max_prompts: int = 160
+    """``scene``: prompts per frame at most (the first in a fixed spread order).
+    Range: >= 1."""
+
     threads: int = 2
     """ONNX Runtime intra-op threads (both cores of the reference machine); results do not
     depend on it. Range: >= 1."""
@@ -185,8 +203,13 @@ class SamConfig:
                 "part_keep_color_dist": ">= 0",
                 "part_keep_max_share": "in [0, 1]",
                 "threads": ">= 1",
+                "prompt_voxel": "> 0",
+                "prompt_depth_tol": "> 0",
+                "max_prompts": ">= 1",
             },
         )
+        if self.prompts not in ("grid", "scene"):
+            raise SceneError(f"sam prompts {self.prompts!r}: 'grid' or 'scene'")
         if self.tile_size is not None:
             th, tw = self.tile_size
             if th % PATCH or tw % PATCH or not (0 < th <= INPUT_SIZE and 0 < tw <= INPUT_SIZE):
@@ -239,7 +262,7 @@ class SamProvider:
 
     name = "sam"
     #: The mask cache's frame key: the colour only (depth never reaches the model).
-    frame_inputs = ("color",)
+    frame_inputs: tuple[str, ...] = ("color",)
 
     def __init__(self, config: SamConfig | None = None) -> None:
         from re0.filehash import sha256_file
@@ -270,6 +293,48 @@ class SamProvider:
         self._dec_inputs = {i.name for i in self._dec.get_inputs()}
         self.origins = tile_origins(cfg.tile_size)
         self.stats = _Stats()
+        self.scene_prompts: np.ndarray | None = None
+        """``prompts = scene``: the prompt points (P, 3), in a fixed spread order."""
+        self._prompt_hash = ""
+
+    def use_scene(self, points: np.ndarray) -> None:
+        """Take the 3D prompts from a scan's cloud (``prompts = scene``): the mean point
+        of every ``prompt_voxel`` cell, in a fixed pseudo-random order so that the
+        first prompts of a frame are spread over it. The frames' depth and pose then
+        decide the masks too, and key the mask cache."""
+        pts = np.asarray(points, np.float64)
+        if pts.shape[0] == 0:
+            return
+        cell = np.floor(pts / self.config.prompt_voxel).astype(np.int64)
+        _, inverse, counts = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
+        sums = np.zeros((counts.size, 3))
+        np.add.at(sums, inverse, pts)
+        centres = sums / counts[:, None]
+        order = np.random.default_rng(0).permutation(counts.size)
+        self.scene_prompts = centres[order]
+        self._prompt_hash = hashlib.sha256(self.scene_prompts.tobytes()).hexdigest()[:16]
+        self.frame_inputs = ("color", "depth", "intrinsics", "pose")
+
+    def _frame_prompts(self, frame: Frame) -> np.ndarray:
+        """The 3D prompts ``frame`` sees, as frame pixels (n, 2) float32 (x, y)."""
+        assert self.scene_prompts is not None
+        cfg = self.config
+        world_to_cam = np.linalg.inv(frame.pose)
+        cam = self.scene_prompts @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+        z = cam[:, 2]
+        k = frame.intrinsics
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = k.fx * cam[:, 0] / z + k.cx
+            v = k.fy * cam[:, 1] / z + k.cy
+        h, w = frame.shape
+        col, row = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+        inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        d = np.zeros(z.shape)
+        d[inside] = frame.depth[row[inside], col[inside]]
+        seen = inside & (d > 0) & (np.abs(d - z) <= cfg.prompt_depth_tol)
+        xy = np.stack([u[seen], v[seen]], axis=1)[: cfg.max_prompts]
+        return xy.astype(np.float32)
 
     @property
     def frames_per_encoder(self) -> int:
@@ -294,6 +359,11 @@ class SamProvider:
             if not cfg[switch]:
                 for name in (switch, *fields):
                     del cfg[name]
+        if cfg["prompts"] == "grid":
+            for name in ("prompts", "prompt_voxel", "prompt_depth_tol", "max_prompts"):
+                del cfg[name]
+        else:  # the prompts themselves: which cloud they came from
+            cfg["prompt_points"] = self._prompt_hash
         blob = json.dumps(cfg, sort_keys=True)
         return f"sam-{self._model_hash}-{hashlib.sha256(blob.encode()).hexdigest()[:12]}"
 
@@ -344,7 +414,7 @@ class SamProvider:
             self.stats.encoder_s += time.perf_counter() - t0
             self.stats.encoder_runs += 1
             for f, lay in zip(group, lays, strict=True):
-                out.append(self._masks_for_tile(emb, f.color, lay))
+                out.append(self._masks_for_tile(emb, f, lay))
         return out
 
     # ------------------------------------------------------------------ per tile
@@ -423,10 +493,11 @@ class SamProvider:
         idx = np.nonzero(keep)[0]
         return idx, best[idx] + 1
 
-    def _masks_for_tile(self, emb: np.ndarray, color: np.ndarray, lay: TileLayout) -> np.ndarray:
+    def _masks_for_tile(self, emb: np.ndarray, frame: Frame, lay: TileLayout) -> np.ndarray:
         import time
 
         cfg = self.config
+        color = frame.color
         shape = (int(color.shape[0]), int(color.shape[1]))
         h, w = shape
         color_lr = None
@@ -441,7 +512,9 @@ class SamProvider:
             emb[:, :, gy : gy + lay.th // PATCH, gx : gx + lay.tw // PATCH]
         )
         grid = pe_grid(lay)
-        points = grid_points(shape, cfg.grid)
+        points = None if self.scene_prompts is None else self._frame_prompts(frame)
+        if points is None or len(points) == 0:
+            points = grid_points(shape, cfg.grid)
         pending = np.ones(len(points), dtype=bool)
         px = np.clip(points[:, 0].astype(np.int64), 0, w - 1)
         py = np.clip(points[:, 1].astype(np.int64), 0, h - 1)

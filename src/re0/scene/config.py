@@ -58,7 +58,8 @@ class ReadConfig:
     ``scene/point_render.py``): ``auto`` closes them when the scan's first frame has
     more than ``point_render_share`` thin holes, ``on`` always, ``off`` never. Closing
     gives every pixel the nearest dot's colour and depth within
-    ``point_render_radius``. Only where colour and depth have one size."""
+    ``point_render_radius`` (and masks drawn on the raw views the same). Only where
+    colour and depth have one size; ``off`` in ``--method paper``."""
 
     point_render_radius: int = 6
     """Pixels (of the depth image) a dot's surface reaches when closing. Range: >= 1."""
