@@ -96,6 +96,32 @@ FUSED_POSE_NOISE = (0.15, 0.003)
 FUSED_DEPTH_NOISE = 0.001
 
 
+def _build_once(name: str, subs: tuple[str, ...]) -> tuple[Path, Path | None]:
+    """A derived scene's folder under WORK, and the side folder (with ``subs``) to build
+    it in, renamed into place when done, so an interrupted build is redone; None when
+    the scene is built already."""
+    d = WORK / name
+    if (d / "gt" / f"{name}.txt").is_file():
+        return d, None
+    tmp = WORK / f".{name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    for sub in subs:
+        (tmp / sub).mkdir(parents=True)
+    return d, tmp
+
+
+def _finish(src: Path, tmp: Path, d: Path, gt: np.ndarray) -> Path:
+    """Write the derived scene's ground truth (and ``src``'s object list) into ``tmp``
+    and rename it into place as ``d``."""
+    np.savetxt(tmp / "gt" / f"{d.name}.txt", gt, fmt="%d")
+    shutil.copy(src / "gt" / "objects.json", tmp / "gt" / "objects.json")
+    if d.exists():
+        shutil.rmtree(d)
+    tmp.rename(d)
+    return d
+
+
 def fused_scene(base: str) -> Path | None:
     """``fused-BASE``: the scan BASE (``synthS`` or a ../shared/data scene with ground
     truth) as a mesh-free capture gives it, written once under the temp folder.
@@ -122,16 +148,10 @@ def fused_scene(base: str) -> Path | None:
     src = scene_dir(base)
     if src is None:
         return None
-    name = f"fused_{base}"
-    d = WORK / name
-    if (d / "gt" / f"{name}.txt").is_file():
+    d, tmp = _build_once(f"fused_{base}", ("pose", "depth", "gt"))
+    if tmp is None:
         return d
-    # Built in a side folder and renamed into place: an interrupted build is redone.
-    tmp = WORK / f".{name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    for sub in ("pose", "depth", "gt"):
-        (tmp / sub).mkdir(parents=True)
+    name = d.name
     for sub in ("color", "intrinsic", "gt_masks"):
         (tmp / sub).symlink_to((src / sub).resolve())
     deg, metres = FUSED_POSE_NOISE
@@ -150,12 +170,7 @@ def fused_scene(base: str) -> Path | None:
     dist, near = cKDTree(src_points).query(scan.points, k=1, workers=-1)
     fused_gt = np.where(dist <= 0.03, gt[near], 0)
     write_ply(tmp / f"{name}_vh_clean_2.ply", scan.points, scan.colors)
-    np.savetxt(tmp / "gt" / f"{name}.txt", fused_gt, fmt="%d")
-    shutil.copy(src / "gt" / "objects.json", tmp / "gt" / "objects.json")
-    if d.exists():
-        shutil.rmtree(d)
-    tmp.rename(d)
-    return d
+    return _finish(src, tmp, d, fused_gt)
 
 
 #: The point-rendered scans' splat radius: each point is drawn as a disc of this many
@@ -188,14 +203,9 @@ def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
     if src is None:
         return None
     name = f"points_{base}" if splat == POINTS_SPLAT else f"dots_{base}"
-    d = WORK / name
-    if (d / "gt" / f"{name}.txt").is_file():
+    d, tmp = _build_once(name, ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"))
+    if tmp is None:
         return d
-    tmp = WORK / f"{name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    for sub in ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"):
-        (tmp / sub).mkdir(parents=True)
     ply = find_point_cloud(src, src.name)
     points, colors = read_ply(ply)
     gt = read_gt(src / "gt" / f"{src.name}.txt")
@@ -221,12 +231,7 @@ def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
     for f in ("intrinsic_depth.txt", "intrinsic_color.txt"):
         shutil.copy(src / "intrinsic" / "intrinsic_depth.txt", tmp / "intrinsic" / f)
     shutil.copy(ply, tmp / f"{name}_vh_clean_2.ply")
-    np.savetxt(tmp / "gt" / f"{name}.txt", gt, fmt="%d")
-    shutil.copy(src / "gt" / "objects.json", tmp / "gt" / "objects.json")
-    if d.exists():
-        shutil.rmtree(d)
-    tmp.rename(d)
-    return d
+    return _finish(src, tmp, d, gt)
 
 
 def parse_sets(items: list[str]) -> dict[str, object]:
