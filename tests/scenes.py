@@ -7,11 +7,12 @@ import signal
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
 
-from re0.scene.ply import write_ply
+from re0.scene.ply import read_ply, write_ply
 
 
 def write_intrinsic(path: Path, fx: float, fy: float, cx: float, cy: float) -> None:
@@ -85,3 +86,19 @@ def sigint_delivered() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         if old is not None:
             signal.signal(signal.SIGINT, old)
+
+
+def fused_ap(synth: Any, out: Path, name: str) -> dict:
+    """Class-agnostic AP of the segmentation in ``out`` of a synthetic room's scan
+    without a cloud, against the room's ground truth moved onto the fused cloud (each
+    fused point takes the label of the nearest true surface point)."""
+    from scipy.spatial import cKDTree
+
+    from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
+
+    points, _ = read_ply(out / f"{name}_fused.ply")
+    dist, idx = cKDTree(synth.points).query(points)
+    assert np.quantile(dist, 0.95) < 0.02  # the fused cloud lies on the true surfaces
+    gt = synth.point_labels[idx]
+    preds = read_predictions(out / f"{name}.txt", points.shape[0])
+    return evaluate_arrays({name: (gt, preds)}, EvalConfig(label_mode="agnostic"))

@@ -11,37 +11,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SMALL, SMALL_READ
 from PIL import Image
 from scipy.spatial import cKDTree
 
 from re0.cli import main
 from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.scene.capture import MIN_CONFIDENCE, frame_number
-from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.config import SourceConfig
 from re0.scene.layouts import write_layout
 from re0.scene.ply import read_mesh, read_ply
 from re0.scene.readers import detect_format, open_scene
-from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
+from re0.scene.synth import SynthScene
 from re0.scene.types import Frame, SceneError
 
 FORMATS = ("nerfstudio", "record3d", "3dscanner", "replica")
 #: The id each writer gives synthetic frame 0 (ns-process-data numbers images from 1).
 FIRST_ID = {"nerfstudio": 1, "record3d": 0, "3dscanner": 0, "replica": 0}
-SMALL = 6
-CFG = ReadConfig(frame_step=1, size=(60, 80))
-
-
-@pytest.fixture(scope="module")
-def small() -> SynthScene:
-    # Depth at half the colour size, as the 3D Scanner App's check has it.
-    return generate(SynthConfig(frames=SMALL, color_size=(120, 160), depth_size=(60, 80)))
-
-
-@pytest.fixture(scope="module")
-def reference(small: SynthScene, tmp_path_factory: pytest.TempPathFactory) -> list[Frame]:
-    """The frames as the ScanNet reader gives them: what every layout must match."""
-    root = write_scene(tmp_path_factory.mktemp("sn") / "scene0001_00", scene=small)
-    return list(open_scene(root, CFG, SourceConfig(), cloud=False).frames())
 
 
 def _write(tmp: Path, scene: SynthScene, fmt: str, cloud: bool = False) -> Path:
@@ -66,7 +52,7 @@ def test_frames_match_the_scannet_copy(
 ) -> None:
     root = _write(tmp_path, small, fmt)
     assert detect_format(root) == fmt
-    scene = open_scene(root, CFG, SourceConfig(), cloud=False)
+    scene = open_scene(root, SMALL_READ, SourceConfig(), cloud=False)
     assert scene.format == fmt
     _same(list(scene.frames()), reference, FIRST_ID[fmt])
     # Masks named by frame number: gt_masks/<id>.png for every frame the reader gives.
@@ -78,7 +64,7 @@ def test_paths_of_the_files_themselves_are_detected(small: SynthScene, tmp_path:
     assert detect_format(ns / "transforms.json") == "nerfstudio"
     r3d = _write(tmp_path, small, "record3d")
     assert detect_format(r3d / f"{r3d.name}.r3d") == "record3d"
-    scene = open_scene(r3d / f"{r3d.name}.r3d", CFG, SourceConfig())
+    scene = open_scene(r3d / f"{r3d.name}.r3d", SMALL_READ, SourceConfig())
     assert scene.name == r3d.name and scene.fused  # no <stem>.ply beside it
     assert frame_number("images/frame_00012.jpg") == 12 and frame_number("x.jpg") is None
 
@@ -86,7 +72,7 @@ def test_paths_of_the_files_themselves_are_detected(small: SynthScene, tmp_path:
 def test_clouds_are_read(small: SynthScene, tmp_path: Path) -> None:
     for fmt in FORMATS:
         root = _write(tmp_path, small, fmt, cloud=True)
-        scene = open_scene(root, CFG, SourceConfig())
+        scene = open_scene(root, SMALL_READ, SourceConfig())
         assert not scene.fused and scene.cloud_path == root / f"{root.name}.ply", fmt
         assert scene.n_points == small.points.shape[0]
 
@@ -99,9 +85,9 @@ def test_scanner_app_obj_mesh(small: SynthScene, tmp_path: Path) -> None:
     mesh = read_mesh(ply)
     trimesh.Trimesh(vertices=mesh.points, process=False).export(root / "export.obj")
     with pytest.raises(SceneError, match="several meshes.*--ply"):
-        open_scene(root, CFG, SourceConfig())
+        open_scene(root, SMALL_READ, SourceConfig())
     ply.unlink()
-    scene = open_scene(root, CFG, SourceConfig())
+    scene = open_scene(root, SMALL_READ, SourceConfig())
     assert scene.cloud_path == root / "export.obj"
     np.testing.assert_allclose(scene.points, small.points, atol=1e-5)
 
@@ -111,12 +97,12 @@ def test_replica_dataset_camera_and_mesh(small: SynthScene, tmp_path: Path) -> N
     root = _write(tmp_path / "Replica", small, "replica", cloud=True)
     (root / "cam_params.json").rename(root.parent / "cam_params.json")
     (root / f"{root.name}.ply").rename(root.parent / f"{root.name}_mesh.ply")
-    scene = open_scene(root, CFG, SourceConfig())
+    scene = open_scene(root, SMALL_READ, SourceConfig())
     assert scene.cloud_path == root.parent / f"{root.name}_mesh.ply"
     assert next(scene.frames()).color_intrinsics.fx == pytest.approx(small.color_intrinsics.fx)
     (root.parent / "cam_params.json").unlink()
     with pytest.raises(SceneError, match="--intrinsics"):
-        open_scene(root, CFG, SourceConfig())
+        open_scene(root, SMALL_READ, SourceConfig())
 
 
 def _rewrite_r3d(path: Path, changes: dict[str, bytes]) -> None:
@@ -137,7 +123,7 @@ def test_record3d_low_confidence_depth_is_dropped(small: SynthScene, tmp_path: P
     conf = np.full((h, w), MIN_CONFIDENCE, np.uint8)
     conf[:, : w // 2] = MIN_CONFIDENCE - 1
     _rewrite_r3d(root / f"{root.name}.r3d", {"rgbd/0.conf": liblzfse.compress(conf.tobytes())})
-    frame = next(open_scene(root, CFG, SourceConfig(), cloud=False).frames())
+    frame = next(open_scene(root, SMALL_READ, SourceConfig(), cloud=False).frames())
     assert not frame.depth[:, : frame.depth.shape[1] // 2].any()
     assert frame.depth[:, frame.depth.shape[1] // 2 :].any()
 
@@ -147,7 +133,7 @@ def test_scanner_app_low_confidence_depth_is_dropped(small: SynthScene, tmp_path
     conf = np.asarray(Image.open(root / "conf_00000.png")).copy()
     conf[: conf.shape[0] // 2] = MIN_CONFIDENCE - 1
     Image.fromarray(conf).save(root / "conf_00000.png")
-    frame = next(open_scene(root, CFG, SourceConfig(), cloud=False).frames())
+    frame = next(open_scene(root, SMALL_READ, SourceConfig(), cloud=False).frames())
     assert not frame.depth[: frame.depth.shape[0] // 2].any()
     assert frame.depth[frame.depth.shape[0] // 2 :].any()
 
@@ -169,7 +155,7 @@ def test_truncated_r3d(small: SynthScene, tmp_path: Path) -> None:
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(SceneError, match=r"\.r3d: not a readable \.r3d \(zip\) file, truncated"):
-        open_scene(root, CFG, SourceConfig())
+        open_scene(root, SMALL_READ, SourceConfig())
     # Through the CLI: one line, exit status 2 (bad input), no output folder written.
     out = tmp_path / "out"
     assert main(["segment", str(root), "--out", str(out), "--masks", "oracle", "--quiet"]) == 2
@@ -183,7 +169,7 @@ def test_r3d_member_of_the_wrong_size(small: SynthScene, tmp_path: Path) -> None
     bad = liblzfse.compress(np.zeros(10, np.float32).tobytes())
     _rewrite_r3d(root / f"{root.name}.r3d", {"rgbd/0.depth": bad})
     with pytest.raises(SceneError, match=r"rgbd/0\.depth holds 40 bytes, expected"):
-        open_scene(root, CFG, SourceConfig(), cloud=False)
+        open_scene(root, SMALL_READ, SourceConfig(), cloud=False)
 
 
 @pytest.mark.parametrize(
@@ -207,7 +193,7 @@ def test_nerfstudio_bad_transforms(
     edit(doc)  # type: ignore[operator]
     _save(root, doc)
     with pytest.raises(SceneError, match=match) as err:
-        open_scene(root, CFG, SourceConfig())
+        open_scene(root, SMALL_READ, SourceConfig())
     assert "\n" not in str(err.value) and str(root / "transforms.json") in str(err.value)
 
 
@@ -216,12 +202,12 @@ def test_nerfstudio_missing_files(small: SynthScene, tmp_path: Path) -> None:
     (root / "images" / "frame_00002.jpg").unlink()
     (root / "depths" / "frame_00004.png").unlink()
     with pytest.warns(UserWarning, match="skipped 2 of 6 frames.*frame_00002.jpg"):
-        scene = open_scene(root, CFG, SourceConfig(), cloud=False)
+        scene = open_scene(root, SMALL_READ, SourceConfig(), cloud=False)
     assert scene.frame_ids == [1, 3, 5, 6]
     for p in (root / "images").glob("*.jpg"):
         p.unlink()
     with pytest.raises(SceneError, match="no usable frames \\(missing .*frame_00001.jpg"):
-        open_scene(root, CFG, SourceConfig(), cloud=False)
+        open_scene(root, SMALL_READ, SourceConfig(), cloud=False)
 
 
 def _scale_pose(m: np.ndarray) -> np.ndarray:
@@ -265,7 +251,7 @@ def test_a_pose_that_is_not_rigid_is_skipped(small: SynthScene, tmp_path: Path) 
         (rep, 1, "pose is not a rotation"),
     ]:
         with pytest.warns(UserWarning, match=f"skipped 1 of 6 frames.*{why}"):
-            scene = open_scene(root, CFG, SourceConfig(), cloud=False)
+            scene = open_scene(root, SMALL_READ, SourceConfig(), cloud=False)
         assert second not in scene.frame_ids and len(scene.frame_ids) == SMALL - 1
 
 
@@ -275,11 +261,11 @@ def test_scanner_app_and_replica_bad_files(small: SynthScene, tmp_path: Path) ->
     del fj["intrinsics"]
     (app / "frame_00000.json").write_text(json.dumps(fj))
     with pytest.raises(SceneError, match="frame_00000.json: missing 'intrinsics'"):
-        open_scene(app, CFG, SourceConfig(), cloud=False)
+        open_scene(app, SMALL_READ, SourceConfig(), cloud=False)
     rep = _write(tmp_path, small, "replica")
     (rep / "traj.txt").write_text("1 2 3\n")
     with pytest.raises(SceneError, match="traj.txt:1: expected 16 numbers"):
-        open_scene(rep, CFG, SourceConfig(), cloud=False)
+        open_scene(rep, SMALL_READ, SourceConfig(), cloud=False)
 
 
 # ------------------------------------------------------------------- segmentation round trip

@@ -11,11 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
+from scenes import fused_ap
 
 from re0.batch import find_scenes
 from re0.cli import main
-from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.scene.layouts import write_layout
 from re0.scene.ply import read_ply
 from re0.scene.synth import SynthScene, write_scene
@@ -42,17 +41,6 @@ def _intrinsics(synth: SynthScene) -> str:
     return f"{k.fx!r},{k.fy!r},{k.cx!r},{k.cy!r}"
 
 
-def _ap(synth: SynthScene, out: Path, name: str) -> dict:
-    """Class-agnostic AP of ``out`` against the synthetic ground truth moved onto the
-    fused cloud (each fused point takes the label of the nearest true surface point)."""
-    points, _ = read_ply(out / f"{name}_fused.ply")
-    dist, idx = cKDTree(synth.points).query(points)
-    assert np.quantile(dist, 0.95) < 0.02  # the fused cloud lies on the true surfaces
-    gt = synth.point_labels[idx]
-    preds = read_predictions(out / f"{name}.txt", points.shape[0])
-    return evaluate_arrays({name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
-
-
 @pytest.mark.parametrize(
     ("scan", "fmt", "extra"),
     [
@@ -75,7 +63,7 @@ def test_mesh_free_scan_is_fused_and_segmented(
     npz = np.load(out / "instances.npz")
     points, _ = read_ply(out / f"{scan}_fused.ply")
     assert npz["point_instance"].shape == (points.shape[0],)
-    res = _ap(synth, out, scan)
+    res = fused_ap(synth, out, scan)
     # Oracle masks on the synthetic cloud give AP50 >= 0.95 (test_end_to_end); the fused
     # cloud is coarser (12 frames at 240 x 320): measured AP 0.978, AP50 0.994 in
     # every layout (the same frames, so the same result).
@@ -121,7 +109,7 @@ def test_masks_command_reads_any_layout(synth: SynthScene, scans: Path, tmp_path
     out = tmp_path / "out"
     assert main(["segment", str(scans / "captum"), "--out", str(out), "--masks",
                  f"precomputed:{masks}", "--quiet", *STEP, *k]) == 0  # fmt: skip
-    assert _ap(synth, out, "captum")["AP50"] >= 0.95
+    assert fused_ap(synth, out, "captum")["AP50"] >= 0.95
 
 
 def test_query_reopens_the_scan_in_its_layout(

@@ -12,34 +12,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SMALL, SMALL_READ
 from PIL import Image
-from test_formats_e2e import STEP, _ap
+from scenes import fused_ap
+from test_formats_e2e import STEP
 
 from re0.cli import main
-from re0.scene.config import ReadConfig, SourceConfig
+from re0.scene.config import SourceConfig
 from re0.scene.layouts import write_layout
 from re0.scene.readers import detect_format, open_scene
 from re0.scene.rosbag_images import compressed_kind, depth_image, raw_color, raw_depth
 from re0.scene.rosbag_poses import Track, track_poses
 from re0.scene.rosbag_writer import CAMERA_FRAME, FPS, T0_NS, BagWriter
-from re0.scene.synth import SynthConfig, SynthScene, generate, write_scene
+from re0.scene.synth import SynthScene, write_scene
 from re0.scene.types import Frame, SceneError
-
-CFG = ReadConfig(frame_step=1, size=(60, 80))
-SMALL = 6
-
-
-@pytest.fixture(scope="module")
-def small() -> SynthScene:
-    # Depth at half the colour size: the colour-to-depth map is exercised.
-    return generate(SynthConfig(frames=SMALL, color_size=(120, 160), depth_size=(60, 80)))
-
-
-@pytest.fixture(scope="module")
-def reference(small: SynthScene, tmp_path_factory: pytest.TempPathFactory) -> list[Frame]:
-    """The frames as the ScanNet reader gives them: what every bag must match."""
-    root = write_scene(tmp_path_factory.mktemp("sn") / "scene0001_00", scene=small)
-    return list(open_scene(root, CFG, SourceConfig(), cloud=False).frames())
 
 
 def _same(frames: list[Frame], ref: list[Frame], colour_tol: float) -> None:
@@ -81,7 +67,7 @@ def test_frames_match_the_scannet_copy(
 ) -> None:
     root = write_layout(tmp_path / "bag", small, fmt, cloud=False, **options)
     assert detect_format(root) == "rosbag"
-    scene = open_scene(root, CFG, SourceConfig(), cloud=False)
+    scene = open_scene(root, SMALL_READ, SourceConfig(), cloud=False)
     assert scene.format == "rosbag" and scene.name == "bag" and not scene.skipped
     _same(list(scene.frames()), reference, colour_tol)
     assert {int(p.stem) for p in (root / "gt_masks").glob("*.png")} == set(scene.frame_ids)
@@ -91,16 +77,16 @@ def test_bag_files_are_detected_by_path(small: SynthScene, tmp_path: Path) -> No
     ros1 = write_layout(tmp_path / "r1", small, "rosbag1", cloud=True)
     bag = ros1 / "r1.bag"
     assert detect_format(bag) == "rosbag"
-    scene = open_scene(bag, CFG, SourceConfig())
+    scene = open_scene(bag, SMALL_READ, SourceConfig())
     assert scene.name == "r1" and not scene.fused and scene.cloud_path == ros1 / "r1.ply"
     ros2 = write_layout(tmp_path / "r2", small, "rosbag", cloud=True)
-    scene = open_scene(ros2, CFG, SourceConfig())
+    scene = open_scene(ros2, SMALL_READ, SourceConfig())
     assert not scene.fused and scene.cloud_path == ros2 / "r2.ply"
     assert detect_format(ros2 / "r2.db3") == "rosbag"
     # re0 synth writes it too.
     cli = tmp_path / "cli"
     assert main(["synth", str(cli), "--format", "rosbag", "--frames", "3", "--no-cloud"]) == 0
-    scene = open_scene(cli, CFG, SourceConfig(), cloud=False)
+    scene = open_scene(cli, SMALL_READ, SourceConfig(), cloud=False)
     assert scene.format == "rosbag" and scene.frame_ids == [0, 1, 2]
 
 
@@ -119,7 +105,7 @@ def test_segments_as_its_scannet_copy(synth: SynthScene, tmp_path: Path) -> None
         assert main([*argv, "--embedder", "none", *STEP]) == 0
         summary = json.loads((out / "summary.json").read_text())
         assert summary["point_cloud"] == "fused from depth"
-        aps[root.name] = _ap(synth, out, root.name)["AP"]
+        aps[root.name] = fused_ap(synth, out, root.name)["AP"]
     assert json.loads((tmp_path / "out_bag" / "summary.json").read_text())["format"] == "rosbag"
     assert abs(aps["bag"] - aps["scene0003_00"]) <= 0.02, aps
 
@@ -167,7 +153,7 @@ def _bag(
 def test_no_depth_topic(small: SynthScene, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     path = _bag(tmp_path / "nodepth", small, depth=False)
     with pytest.raises(SceneError) as err:
-        open_scene(path, CFG, SourceConfig())
+        open_scene(path, SMALL_READ, SourceConfig())
     text = str(err.value)
     assert "\n" not in text and text.startswith(f"{path}: no depth image topic; topics: ")
     assert "/camera/color/image_raw (sensor_msgs/msg/Image rgb8)" in text and "/tf (" in text
@@ -182,14 +168,16 @@ def test_two_colour_topics_need_a_choice(small: SynthScene, tmp_path: Path) -> N
     topics = ("/left/image_raw", "/right/image_raw")
     path = _bag(tmp_path / "two", small, colour_topics=topics)
     with pytest.raises(SceneError) as err:
-        open_scene(path, CFG, SourceConfig())
+        open_scene(path, SMALL_READ, SourceConfig())
     text = str(err.value)
     assert "\n" not in text and text.startswith(f"{path}: 2 colour image topics (")
     assert all(t in text for t in topics) and "--set source.bag_color_topic=TOPIC" in text
-    scene = open_scene(path, CFG, SourceConfig(bag_color_topic="/right/image_raw"), cloud=False)
+    scene = open_scene(
+        path, SMALL_READ, SourceConfig(bag_color_topic="/right/image_raw"), cloud=False
+    )
     assert len(scene.frame_ids) == SMALL
     with pytest.raises(SceneError, match=r"'/nope' is not an image topic of the bag"):
-        open_scene(path, CFG, SourceConfig(bag_color_topic="/nope"))
+        open_scene(path, SMALL_READ, SourceConfig(bag_color_topic="/nope"))
 
 
 def test_frames_without_pose_or_readable_depth_are_skipped(
@@ -197,12 +185,12 @@ def test_frames_without_pose_or_readable_depth_are_skipped(
 ) -> None:
     path = _bag(tmp_path / "gaps", small, posed={0, 1, 4, 5}, broken=frozenset({1}))
     with pytest.warns(UserWarning, match=r"skipped 3 of 6 frames \(first: .*message 1: .*bytes"):
-        scene = open_scene(path, CFG, SourceConfig(bag_pose_gap=0.0), cloud=False)
+        scene = open_scene(path, SMALL_READ, SourceConfig(bag_pose_gap=0.0), cloud=False)
     assert scene.frame_ids == [0, 4, 5]
     assert "no pose at the depth stamp" in scene.skipped[2]
     # Across the gap of frames 2 and 3 (0.1 s), a wider bag_pose_gap interpolates.
     with pytest.warns(UserWarning, match="skipped 1 of 6"):
-        scene = open_scene(path, CFG, SourceConfig(bag_pose_gap=0.2), cloud=False)
+        scene = open_scene(path, SMALL_READ, SourceConfig(bag_pose_gap=0.2), cloud=False)
     assert scene.frame_ids == [0, 2, 3, 4, 5]
 
 
@@ -210,7 +198,7 @@ def test_unreadable_bag_is_one_line(tmp_path: Path) -> None:
     path = tmp_path / "junk.bag"
     path.write_bytes(b"#ROSBAG V2.0\n" + b"\0" * 40)
     with pytest.raises(SceneError, match=r"junk\.bag: not a readable ROS bag") as err:
-        open_scene(path, CFG, SourceConfig())
+        open_scene(path, SMALL_READ, SourceConfig())
     assert "\n" not in str(err.value)
 
 

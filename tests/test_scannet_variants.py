@@ -11,13 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
+from scenes import fused_ap
 
 from re0.cli import main
-from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.layouts import write_layout
-from re0.scene.ply import read_ply, write_ply
+from re0.scene.ply import write_ply
 from re0.scene.readers import detect_format, open_scene
 from re0.scene.synth import SynthScene, write_scene
 
@@ -34,15 +33,6 @@ def scans(synth: SynthScene, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def _ap(synth: SynthScene, out: Path, name: str) -> dict:
-    points, _ = read_ply(out / f"{name}_fused.ply")
-    dist, idx = cKDTree(synth.points).query(points)
-    assert np.quantile(dist, 0.95) < 0.02
-    preds = read_predictions(out / f"{name}.txt", points.shape[0])
-    gt = synth.point_labels[idx]
-    return evaluate_arrays({name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
-
-
 @pytest.mark.parametrize("fmt", VARIANTS)
 def test_round_trip(synth: SynthScene, scans: Path, tmp_path: Path, fmt: str) -> None:
     out = tmp_path / "out"
@@ -50,7 +40,7 @@ def test_round_trip(synth: SynthScene, scans: Path, tmp_path: Path, fmt: str) ->
     assert main([*argv, "--embedder", "none", *STEP]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["format"] == fmt and summary["point_cloud"] == "fused from depth"
-    res = _ap(synth, out, fmt)
+    res = fused_ap(synth, out, fmt)
     # The same frames as the ScanNet layout gives: AP 0.973, AP50 0.973 (re0 0.14.0).
     assert res["AP"] >= 0.97, res
 

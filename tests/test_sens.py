@@ -13,14 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from scipy.spatial import cKDTree
+from scenes import fused_ap
 
 from re0.cli import main
-from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.scene import sens
 from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.layouts import write_layout
-from re0.scene.ply import read_ply
 from re0.scene.readers import detect_format, open_scene
 from re0.scene.synth import SynthScene
 from re0.scene.types import SceneError
@@ -35,17 +33,6 @@ def scans(synth: SynthScene, tmp_path_factory: pytest.TempPathFactory) -> Path:
     write_layout(root / "scene0003_00", synth, "sens", cloud=False)
     write_layout(root / "scene0003_01", synth, "sens", cloud=True, invalid_poses=(5,))
     return root
-
-
-def _ap(synth: SynthScene, out: Path, name: str) -> dict:
-    """Class-agnostic AP against the synthetic ground truth moved onto the fused cloud
-    (as tests/test_formats_e2e.py measures every layout)."""
-    points, _ = read_ply(out / f"{name}_fused.ply")
-    dist, idx = cKDTree(synth.points).query(points)
-    assert np.quantile(dist, 0.95) < 0.02
-    preds = read_predictions(out / f"{name}.txt", points.shape[0])
-    gt = synth.point_labels[idx]
-    return evaluate_arrays({name: (gt, preds)}, EvalConfig(label_mode="agnostic"))
 
 
 def test_bytes_follow_scannet_sensreader(synth: SynthScene, scans: Path) -> None:
@@ -92,7 +79,7 @@ def test_round_trip_mesh_free(synth: SynthScene, scans: Path, tmp_path: Path) ->
     assert main([*argv, "--embedder", "none", "--quiet", *STEP]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["format"] == "sens" and summary["point_cloud"] == "fused from depth"
-    res = _ap(synth, out, "scene0003_00")
+    res = fused_ap(synth, out, "scene0003_00")
     # The same frames as the ScanNet layout gives: AP 0.973, AP50 0.973 (re0 0.14.0).
     assert res["AP"] >= 0.97, res
 

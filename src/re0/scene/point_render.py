@@ -74,7 +74,7 @@ def close_view(
     h, w = depth.shape
     closed_color = np.asarray(color).reshape(h * w, -1)[source].reshape(color.shape)
     closed_depth = np.asarray(depth).ravel()[source].reshape(h, w)
-    return closed_color, closed_depth, source.reshape(h, w)
+    return closed_color, closed_depth, source.reshape(h, w).astype(np.int32)
 
 
 def close_labels(labels: np.ndarray, source: np.ndarray | None) -> np.ndarray:

@@ -111,7 +111,7 @@ class Frame:
         (:func:`re0.scene.pixels.open_image` opens either).
     color_intrinsics : Intrinsics or None
         Intrinsics of the full-resolution colour image.
-    closing : (h, w) int64 or None
+    closing : (h, w) int32 or None
         For a view drawn from points and closed (:mod:`re0.scene.point_render`): the
         flat index of the depth-image pixel each pixel took its colour and depth from,
         at the depth image's own size, so masks drawn on the raw view (a scan's own
