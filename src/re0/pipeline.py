@@ -522,17 +522,19 @@ def end_stages(
 
     affinity = cfg.affinity
     clustered = affinity.enabled and superpoint_source in affinity.sources
+    rounds = 0
     if segments is not None and clustered and np.bincount(segments).max() > 1:
-        pieces, start, before = segments, None, 0.0
         if affinity.start == "merged":
             votes, merged, n_before, iters = _aligned_merge(lifter, segments, smoothing)
             pieces, start = merged_fragments(merged, segments, affinity.own_share)
-            before = seconds["merge"]
+        else:  # SAI3D's start: the superpoints alone, no alignment passes or merge
+            pieces, start, iters = segments, None, 0
+            n_before = int(np.unique(segments).size)
+            seconds["merge"] = 0.0
         t0 = time.perf_counter()
         pairs = superpoint_pairs(points, pieces, affinity.contact_voxel, contact_cells)
-        merged, iters = cluster_superpoints(pieces, observations, pairs, affinity, start)
-        n_before = int(np.unique(segments).size) if start is None else n_before
-        seconds["merge"] = before + time.perf_counter() - t0
+        merged, rounds = cluster_superpoints(pieces, observations, pairs, affinity, start)
+        seconds["merge"] += time.perf_counter() - t0
     else:
         votes, merged, n_before, iters = _aligned_merge(lifter, segments, smoothing)
 
@@ -583,6 +585,7 @@ def end_stages(
         "instances_merged": int(unique_ids(merged[merged > 0]).size),
         "instances": int(scores.size),
         "merge_iterations": iters,
+        "affinity_rounds": rounds,
         "instances_detached": n_detached,
         "points_unassigned": int((point_instance == 0).sum()),
         "vote_entries": votes.n_entries,
