@@ -80,11 +80,6 @@ class AffinityConfig:
     """A final region is an instance only when at least this share of its visible
     points (over all views) lies on a mask; the rest stay unassigned. Range: in [0, 1]."""
 
-    of_masked: bool = False
-    """A region's distribution over a view's masks is its share of the points on masks
-    (True) instead of its visible points (False: unmasked points count against every
-    merge)."""
-
     max_rounds: int = 500
     """Merge-and-recount rounds per threshold at most. Range: >= 1."""
 
@@ -150,31 +145,28 @@ def superpoint_views(segments: np.ndarray, observations: list[FrameObservation])
     seg = np.asarray(segments, np.int64)
     n_seg = int(seg.max(initial=-1)) + 1
     n_view = len(observations)
+    # Mask m of view k is column offsets[k] + m - 1 of all views' masks.
+    tops = [int(o.mask.max(initial=0)) for o in observations]
+    offsets = np.r_[0, np.cumsum(tops, dtype=np.int64)]
     v_rows, v_cols, m_rows, m_cols = [], [], [], []
-    offsets = np.zeros(n_view + 1, np.int64)
     for k, o in enumerate(observations):
         s = seg[o.index]
         v_rows.append(s)
         v_cols.append(np.full(s.size, k, np.int64))
         on = o.mask > 0
         m_rows.append(s[on])
-        m_cols.append(o.mask[on].astype(np.int64) - 1)  # offset added below
-        offsets[k + 1] = offsets[k] + (int(o.mask.max(initial=0)) if o.mask.size else 0)
-    for k in range(n_view):
-        m_cols[k] = m_cols[k] + offsets[k]
-    n_mask = int(offsets[-1])
-    ones = np.ones
+        m_cols.append(o.mask[on].astype(np.int64) - 1 + offsets[k])
 
     def counts(rows: list[np.ndarray], cols: list[np.ndarray], n_cols: int) -> sparse.csr_matrix:
         r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
         c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
         # coo -> csr sums duplicate (row, col) entries: the point counts.
-        return sparse.csr_matrix((ones(r.size), (r, c)), shape=(n_seg, n_cols))
+        return sparse.csr_matrix((np.ones(r.size), (r, c)), shape=(n_seg, n_cols))
 
     mask_view = np.repeat(np.arange(n_view, dtype=np.int64), np.diff(offsets))
     return SuperpointViews(
         visible=counts(v_rows, v_cols, n_view),
-        masked=counts(m_rows, m_cols, n_mask),
+        masked=counts(m_rows, m_cols, int(offsets[-1])),
         mask_view=mask_view,
         size=np.bincount(seg, minlength=n_seg).astype(np.int64),
     )
@@ -244,29 +236,18 @@ def _region_stats(
         shape=visible.shape,
     )
     # Distribution over a view's masks: masked points / visible points of that view
-    # (unmasked points are the share missing from 1; with ``of_masked`` / masked points
-    # of that view), kept where the region is seen.
+    # (unmasked points are the share missing from 1), kept where the region is seen.
     row, view = masked.row.astype(np.int64), views.mask_view[masked.col]
     key = row * n_view + view
-    if cfg.of_masked:
-        denom_key, denom = _sum_by(key, masked.data)
-    else:
-        denom_key = visible.row.astype(np.int64) * n_view + visible.col
-        denom = visible.data
+    denom_key = visible.row.astype(np.int64) * n_view + visible.col
     order = np.argsort(denom_key)
     at = order[np.searchsorted(denom_key, key, sorter=order)]
-    seen_key = visible.row[seen_entry].astype(np.int64) * n_view + visible.col[seen_entry]
-    keep = np.isin(key, seen_key)
+    keep = seen_entry[at]
     dist = sparse.csr_matrix(
-        (masked.data[keep] / denom[at[keep]], (row[keep], masked.col[keep])),
+        (masked.data[keep] / visible.data[at[keep]], (row[keep], masked.col[keep])),
         shape=masked.shape,
     )
     return dist, seen
-
-
-def _sum_by(key: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    uniq, inv = np.unique(key, return_inverse=True)
-    return uniq, np.bincount(inv.ravel(), weights=weight, minlength=uniq.size)
 
 
 def _edge_affinity(
@@ -278,6 +259,13 @@ def _edge_affinity(
     together = np.asarray(dist[a].multiply(dist[b]).sum(axis=1)).ravel()
     both = np.asarray(seen[a].multiply(seen[b]).sum(axis=1)).ravel()
     return together / np.maximum(both, 1), both
+
+
+def _region_edges(edges: np.ndarray, n_region: int) -> np.ndarray:
+    """(E, 2) region pairs as distinct ``a < b`` rows, self-pairs dropped."""
+    lo, hi = np.minimum(edges[:, 0], edges[:, 1]), np.maximum(edges[:, 0], edges[:, 1])
+    codes = np.unique((lo * n_region + hi)[lo != hi])
+    return np.stack(np.divmod(codes, n_region), axis=1)
 
 
 def _mutual_best(edges: np.ndarray, score: np.ndarray, n_region: int) -> np.ndarray:
@@ -329,8 +317,7 @@ def cluster_superpoints(
     else:
         region = np.unique(np.asarray(start), return_inverse=True)[1].astype(np.int64).ravel()
     n_region = int(region.max(initial=-1)) + 1
-    edges = region[np.asarray(pairs, np.int64).reshape(-1, 2)]
-    edges = np.unique(np.sort(edges[edges[:, 0] != edges[:, 1]], axis=1), axis=0)
+    edges = _region_edges(region[np.asarray(pairs, np.int64).reshape(-1, 2)], n_region)
     rounds = 0
     for threshold in cfg.thresholds:
         for _ in range(cfg.max_rounds):
@@ -350,9 +337,7 @@ def cluster_superpoints(
             _, target = np.unique(target, return_inverse=True)
             region = target[region]
             n_region = int(target.max()) + 1
-            edges = target[edges]
-            edges = np.sort(edges[edges[:, 0] != edges[:, 1]], axis=1)
-            edges = np.unique(edges, axis=0) if edges.size else edges.reshape(0, 2)
+            edges = _region_edges(target[edges], n_region)
     visible = np.bincount(region, weights=np.asarray(views.visible.sum(axis=1)).ravel(),
                           minlength=n_region)  # fmt: skip
     on_mask = np.bincount(region, weights=np.asarray(views.masked.sum(axis=1)).ravel(),
