@@ -42,6 +42,7 @@ import numpy as np
 from PIL import Image
 
 from re0.checks import check_ranges
+from re0.lift.projection import ProjectionConfig, project
 from re0.masks.sam_decoder import build_window_decoder
 from re0.masks.sam_rules import (
     clean_mask,
@@ -312,29 +313,18 @@ class SamProvider:
         np.add.at(sums, inverse, pts)
         centres = sums / counts[:, None]
         order = np.random.default_rng(0).permutation(counts.size)
-        self.scene_prompts = centres[order]
+        self.scene_prompts = centres[order].astype(np.float32)
         self._prompt_hash = hashlib.sha256(self.scene_prompts.tobytes()).hexdigest()[:16]
         self.frame_inputs = ("color", "depth", "intrinsics", "pose")
 
     def _frame_prompts(self, frame: Frame) -> np.ndarray:
-        """The 3D prompts ``frame`` sees, as frame pixels (n, 2) float32 (x, y)."""
+        """The 3D prompts ``frame`` sees (the 3D stages' projection and depth test, at
+        ``prompt_depth_tol``), as frame pixels (n, 2) float32 (x, y)."""
         assert self.scene_prompts is not None
-        cfg = self.config
-        world_to_cam = np.linalg.inv(frame.pose)
-        cam = self.scene_prompts @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
-        z = cam[:, 2]
-        k = frame.intrinsics
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = k.fx * cam[:, 0] / z + k.cx
-            v = k.fy * cam[:, 1] / z + k.cy
-        h, w = frame.shape
-        col, row = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-        inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        d = np.zeros(z.shape)
-        d[inside] = frame.depth[row[inside], col[inside]]
-        seen = inside & (d > 0) & (np.abs(d - z) <= cfg.prompt_depth_tol)
-        xy = np.stack([u[seen], v[seen]], axis=1)[: cfg.max_prompts]
-        return xy.astype(np.float32)
+        test = ProjectionConfig(depth_tol=self.config.prompt_depth_tol)
+        seen = project(self.scene_prompts, frame.pose, frame.intrinsics, frame.depth, test)
+        # Visible prompts come in index order, which is the spread order.
+        return seen.pixel[: self.config.max_prompts, ::-1].astype(np.float32)
 
     @property
     def frames_per_encoder(self) -> int:

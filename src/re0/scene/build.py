@@ -89,9 +89,8 @@ def build_scene(
 
     # The first frame tells how the views were made (its depth is decoded for the sizes
     # already; a container keeps it, so nothing more is read).
-    probed = [probe_depth(next(iter(kept)))] if cfg.point_render == "auto" else []
-    depths = [d for d in probed if d is not None]
-    closing = csize == dsize and _point_rendered(cfg, depths, root)
+    probe = probe_depth(next(iter(kept))) if cfg.point_render == "auto" else None
+    closing = csize == dsize and _point_rendered(cfg, probe, root)
 
     def load(fid: int) -> Frame:
         e, pose = kept[fid]
@@ -134,15 +133,15 @@ def build_scene(
     )
 
 
-def _point_rendered(cfg: ReadConfig, depths: list[np.ndarray], root: Path) -> bool:
+def _point_rendered(cfg: ReadConfig, first: np.ndarray | None, root: Path) -> bool:
     """Whether the scan's views are closed as drawn from points (``cfg.point_render``;
-    ``auto`` judges by ``depths``, the first frame's); says so when ``auto`` finds they
-    are."""
+    ``auto`` judges by ``first``, the first frame's depth); says so when ``auto`` finds
+    they are."""
     if cfg.point_render != "auto":
         return cfg.point_render == "on"
-    if not depths:
+    if first is None:
         return False
-    share = float(np.median([thin_hole_share(d, 3) for d in depths]))
+    share = thin_hole_share(first)
     if share <= cfg.point_render_share:
         return False
     warnings.warn(

@@ -29,7 +29,7 @@ def disc(radius: int) -> np.ndarray:
     return np.asarray(x * x + y * y <= r * r)
 
 
-def thin_hole_share(depth: np.ndarray, radius: int = 2) -> float:
+def thin_hole_share(depth: np.ndarray, radius: int = 3) -> float:
     """Share of the image that is a hole a closing of ``radius`` pixels fills: near 0
     for a depth camera's frame, a large share for one drawn from points."""
     valid = np.asarray(depth) > 0
