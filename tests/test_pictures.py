@@ -161,3 +161,51 @@ def test_sheet_from_the_segmentations_own_projections(room: tuple[Path, np.ndarr
                        cfg.views, res.observations)  # fmt: skip
     fresh = camera_views(sc, res.point_instance, res.frame_ids, names, cfg.projection, cfg.views)
     assert own is not None and own == fresh
+
+
+def test_sheet_draws_the_prompts_a_frame_was_asked_with(
+    room: tuple[Path, np.ndarray], tmp_path: Path
+) -> None:
+    """A provider's ``frame_prompts`` are drawn as yellow dots on each panel's photo (the
+    instances half is the same), and the mask cache passes them through."""
+    from re0.masks.cache import CachedProvider
+
+    root, gt_points = room
+    sc = open_scene(root, ReadConfig(frame_step=1, min_frames=0, size=SIZE), SourceConfig())
+    names = [""] * int(gt_points.max())
+    xy = np.array([[20.0, 30.0], [60.0, 12.0]], np.float32)
+    asked: list[int] = []
+
+    def prompts(frame: Frame) -> np.ndarray:
+        asked.append(frame.index)
+        return xy
+
+    cfg = ViewsConfig(frames=2)
+    dotted = camera_views(sc, gt_points, sc.frame_ids, names, config=cfg, prompts=prompts)
+    plain = camera_views(sc, gt_points, sc.frame_ids, names, config=cfg)
+    assert dotted is not None and plain is not None and len(asked) == 2
+    a = np.asarray(Image.open(io.BytesIO(dotted))).astype(int)
+    b = np.asarray(Image.open(io.BytesIO(plain))).astype(int)
+    for x, y in xy.astype(int).tolist():
+        r, g, bl = a[16 + y, x]
+        assert r > 180 and g > 160 and bl < 110  # yellow on the photo
+        assert np.abs(a[16 + y, x] - b[16 + y, x]).max() > 40  # and not there before
+    # Away from the dots, and on the instances half, the sheets agree (up to JPEG).
+    assert np.abs(a[16:, 80:160] - b[16:, 80:160]).mean() < 2
+
+    class WithPrompts:
+        name = "fake"
+        frames_per_encoder = 1
+        batch_dependent = False
+
+        def cache_key(self) -> str:
+            return "fake"
+
+        def frame_prompts(self, frame: Frame) -> np.ndarray:
+            return xy
+
+    frame = sc.load_frame(sc.frame_ids[0])
+    got = CachedProvider(WithPrompts(), tmp_path).frame_prompts(frame)  # type: ignore[arg-type]
+    assert got is not None and np.array_equal(got, xy)
+    del WithPrompts.frame_prompts
+    assert CachedProvider(WithPrompts(), tmp_path).frame_prompts(frame) is None  # type: ignore[arg-type]

@@ -392,14 +392,17 @@ def test_scene_prompts_are_the_cloud_points_a_frame_sees() -> None:
     intr = Intrinsics(160.0, 160.0, 160.0, 120.0, 320, 240)
     color = np.full((240, 320, 3), 128, np.uint8)
     seen = Frame(0, color, np.full((240, 320), 2.0, np.float32), np.eye(4), intr)
-    xy = prov._frame_prompts(seen)
+    xy = prov.frame_prompts(seen)
+    assert xy is not None
     # The wall spans +-1 m at 2 m: +-80 px around the centre; every cell is in view.
     assert len(xy) == 100
     assert (np.abs(xy[:, 0] - 160) <= 81).all() and (np.abs(xy[:, 1] - 120) <= 81).all()
     hidden = Frame(0, color, np.full((240, 320), 1.0, np.float32), np.eye(4), intr)
-    assert len(prov._frame_prompts(hidden)) == 0  # a nearer surface hides them all
+    hid = prov.frame_prompts(hidden)
+    assert hid is not None and len(hid) == 0  # a nearer surface hides them all
     assert prov.cache_key() != sam.SamProvider(sam.SamConfig(prompts="scene")).cache_key()
     grid_only = sam.SamProvider()
+    assert grid_only.frame_prompts(seen) is None  # the grid: nothing per frame to draw
     assert grid_only.cache_key() == sam.SamProvider(sam.SamConfig()).cache_key()
     with pytest.raises(SceneError, match="prompts"):
         sam.SamConfig(prompts="everywhere")

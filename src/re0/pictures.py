@@ -10,7 +10,7 @@ shows the instance of the surface the camera saw there.
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -299,6 +299,7 @@ def views_jpg(
     panels: Sequence[tuple[str, np.ndarray, np.ndarray]],
     names: Sequence[str],
     config: ViewsConfig | None = None,
+    prompts: Sequence[np.ndarray | None] | None = None,
 ) -> bytes:
     """A sheet of ``title`` / photo | instances panels, instance numbers written on them
     (a JPEG).
@@ -310,6 +311,9 @@ def views_jpg(
     names : sequence of str
         Name per instance (row ``k - 1`` for instance ``k``; "" = none).
     config : ViewsConfig
+    prompts : sequence of (n, 2) arrays or None, optional
+        Per panel, the point prompts its masks were asked with (pixels, x y), drawn as
+        dots on the photo; None = none to draw.
 
     Returns
     -------
@@ -329,7 +333,9 @@ def views_jpg(
     for n, (title, color, labels) in enumerate(panels):
         r, c = divmod(n, cols)
         x, y = c * (2 * w + gap), r * (h + head)
-        sheet.paste(Image.fromarray(color), (x, y + head))
+        xy = prompts[n] if prompts is not None else None
+        photo = color if xy is None else prompt_dots(color, xy, max(2, w // 160))
+        sheet.paste(Image.fromarray(photo), (x, y + head))
         sheet.paste(Image.fromarray(overlay(color, labels)), (x + w, y + head))
         draw.text((x + 2, y + 2), title, fill="black")
         for row, col, text in region_marks(labels, names, cfg.mark_frac):
@@ -342,6 +348,23 @@ def views_jpg(
     return buf.getvalue()
 
 
+def prompt_dots(color: np.ndarray, xy: np.ndarray, radius: int) -> np.ndarray:
+    """``color`` (H, W, 3) uint8 with a yellow dot ringed in black (seen on any photo) at
+    each pixel ``xy`` (n, 2) (x, y); a copy."""
+    out = color.copy()
+    h, w = out.shape[:2]
+    r = np.arange(-radius - 1, radius + 2)
+    dy, dx = (a.ravel() for a in np.meshgrid(r, r, indexing="ij"))
+    d2 = dy**2 + dx**2
+    c = np.rint(np.asarray(xy, np.float64)).astype(np.int64)
+    for near, rgb in ((d2 <= (radius + 1) ** 2, (0, 0, 0)), (d2 <= radius**2, (255, 220, 0))):
+        rows = c[:, 1, None] + dy[near]
+        cols = c[:, 0, None] + dx[near]
+        on = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+        out[rows[on], cols[on]] = rgb
+    return out
+
+
 def camera_views(
     scene: Scene,
     point_instance: np.ndarray,
@@ -350,6 +373,7 @@ def camera_views(
     projection: ProjectionConfig | None = None,
     config: ViewsConfig | None = None,
     observations: Sequence[FrameObservation] | None = None,
+    prompts: Callable[[Frame], np.ndarray | None] | None = None,
 ) -> bytes | None:
     """The camera-view sheet of a segmentation (:func:`views_jpg` over
     :func:`pick_frames` of ``frame_ids``); None without frames to show.
@@ -357,11 +381,13 @@ def camera_views(
     With ``observations`` (a segmentation's, one per frame of ``frame_ids``) each panel
     paints the points that frame voted on, through the pose it was lifted with (refined
     or not), and nothing is projected again; without, the frames are projected under
-    ``projection``."""
+    ``projection``. ``prompts`` (a mask provider's ``frame_prompts``) gives the point
+    prompts of a frame, drawn on its photo and counted in its title."""
     cfg = config or ViewsConfig()
     # Observation.frame is the frame's position in frame_ids.
     seen_by = {} if observations is None else {frame_ids[o.frame]: o for o in observations}
     panels = []
+    dots: list[np.ndarray | None] = []
     for fid in pick_frames(frame_ids, cfg.frames):
         frame = scene.load_frame(fid)
         if observations is None:
@@ -370,5 +396,10 @@ def camera_views(
             obs = seen_by[fid]
             labels = paint_instances(point_instance, obs.index, obs.pixel, frame.depth, cfg.fill_px)
         seen = np.unique(labels[labels > 0]).size
-        panels.append((f"frame {fid}: {seen} instances", frame.color, labels))
-    return views_jpg(panels, names, cfg) if panels else None
+        title = f"frame {fid}: {seen} instances"
+        xy = prompts(frame) if prompts is not None else None
+        if xy is not None:
+            title += f", {len(xy)} prompts"
+        panels.append((title, frame.color, labels))
+        dots.append(xy)
+    return views_jpg(panels, names, cfg, dots) if panels else None

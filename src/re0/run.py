@@ -14,6 +14,7 @@ import os
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from re0 import __version__
 from re0.config import RunConfig
 from re0.lift.registration import check_poses, pose_change
 from re0.outputs import Result, Summary, check_out_dir, instance_names, probe_out_dir, read_result
-from re0.scene.types import Scene, SceneError
+from re0.scene.types import Frame, Scene, SceneError
 
 
 @functools.cache
@@ -228,7 +229,7 @@ def segment_scene(
     return write_run(
         out, scene, result, cfg, given, spec,
         embedder=embedder, vocab=vocab, seconds=seconds, pose_offset=pose_offset,
-        fingerprint=fingerprint,
+        fingerprint=fingerprint, prompts=getattr(provider, "frame_prompts", None),
     )  # fmt: skip
 
 
@@ -246,12 +247,14 @@ def write_run(
     pose_offset: dict[str, Any] | None = None,
     fingerprint: str | None = None,
     views: bool = True,
+    prompts: Callable[[Frame], np.ndarray | None] | None = None,
 ) -> Result:
     """After the 3D stages (``result``, a :class:`re0.pipeline.SegmentResult` of
     ``scene``): the semantics (with ``embedder``), the pictures (camera views unless
     ``views`` is False) and every output file, written atomically into ``out``.
     ``given`` is the config as the caller gave it (recorded in the summary, replayed by
-    ``--config``), ``cfg`` the one the run used; ``seconds`` the stages run before."""
+    ``--config``), ``cfg`` the one the run used; ``seconds`` the stages run before;
+    ``prompts`` the mask provider's ``frame_prompts``, drawn on the camera views."""
     from re0.lift.unions import union_scores
     from re0.outputs import write_segmentation
     from re0.pictures import camera_views
@@ -286,6 +289,7 @@ def write_run(
             cfg.projection,
             cfg.views,
             result.observations,
+            prompts,
         )
     write_segmentation(
         out,

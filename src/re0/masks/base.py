@@ -23,8 +23,10 @@ class MaskProvider(Protocol):
     An optional ``frame_inputs`` attribute names the frame fields the masks depend on
     (of :data:`re0.masks.cache.FRAME_FIELDS`: ``color``, ``depth``, ``intrinsics``,
     ``pose``, ``index``); the mask cache hashes exactly those, and all of them for a
-    provider that declares none. :class:`ProviderBase` gives the one-frame-at-a-time
-    defaults.
+    provider that declares none. An optional ``frame_prompts(frame)`` method gives the
+    point prompts a frame was asked with, frame pixels ``(n, 2)`` (x, y) or None, for
+    the camera-view sheet to draw (``sam`` with 3D prompts has one).
+    :class:`ProviderBase` gives the one-frame-at-a-time defaults.
     """
 
     name: str

@@ -190,6 +190,12 @@ class CachedProvider:
         """The wrapped provider's key (the cache is transparent)."""
         return self.provider.cache_key()
 
+    def frame_prompts(self, frame: Frame) -> np.ndarray | None:
+        """The wrapped provider's point prompts of ``frame`` (None when it has none of
+        its own to show: see :class:`~re0.masks.base.MaskProvider`)."""
+        fn = getattr(self.provider, "frame_prompts", None)
+        return None if fn is None else fn(frame)
+
     @property
     def frames_per_encoder(self) -> int:
         """Passthrough of the wrapped provider's natural batch size (1 if it has none)."""

@@ -317,10 +317,13 @@ class SamProvider:
         self._prompt_hash = hashlib.sha256(self.scene_prompts.tobytes()).hexdigest()[:16]
         self.frame_inputs = ("color", "depth", "intrinsics", "pose")
 
-    def _frame_prompts(self, frame: Frame) -> np.ndarray:
+    def frame_prompts(self, frame: Frame) -> np.ndarray | None:
         """The 3D prompts ``frame`` sees (the 3D stages' projection and depth test, at
-        ``prompt_depth_tol``), as frame pixels (n, 2) float32 (x, y)."""
-        assert self.scene_prompts is not None
+        ``prompt_depth_tol``), as frame pixels (n, 2) float32 (x, y), at most
+        ``max_prompts``; None with ``prompts = grid`` (the same grid in every frame). The
+        camera-view sheet draws them."""
+        if self.scene_prompts is None:
+            return None
         test = ProjectionConfig(depth_tol=self.config.prompt_depth_tol)
         seen = project(self.scene_prompts, frame.pose, frame.intrinsics, frame.depth, test)
         # Visible prompts come in index order, which is the spread order.
@@ -502,7 +505,7 @@ class SamProvider:
             emb[:, :, gy : gy + lay.th // PATCH, gx : gx + lay.tw // PATCH]
         )
         grid = pe_grid(lay)
-        points = None if self.scene_prompts is None else self._frame_prompts(frame)
+        points = self.frame_prompts(frame)
         if points is None or len(points) == 0:
             points = grid_points(shape, cfg.grid)
         pending = np.ones(len(points), dtype=bool)
