@@ -78,6 +78,8 @@ def scene_dir(name: str) -> Path | None:
         return points_scene(name[len("points-") :])
     if name.startswith("dots-"):
         return points_scene(name[len("dots-") :], splat=0.0)
+    if name.startswith("dots2x-"):
+        return points_scene(name[len("dots2x-") :], splat=0.0, scale=2)
     if name.startswith("synth"):
         from re0.scene.synth import SynthConfig, write_scene
 
@@ -181,7 +183,7 @@ POINTS_SPLAT = 0.75
 POINTS_MAX_RADIUS = 8
 
 
-def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
+def points_scene(base: str, splat: float = POINTS_SPLAT, scale: int = 1) -> Path | None:
     """``points-BASE``: the scan BASE with every view rendered again from its points
     (each vertex a coloured disc, nearest first) instead of its surfaces: speckled
     colour, thin depth holes between discs, and the ground-truth masks drawn the same
@@ -190,6 +192,8 @@ def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
 
     ``dots-BASE`` (``splat = 0``): every point a 1-pixel-radius dot instead, so the
     views are speckled and the depth is full of pinholes that show what lies behind.
+    ``dots2x-BASE`` (``scale = 2``): the same dots at twice the width and height (the
+    focal length doubled), so the pinholes are twice as wide in pixels.
     """
     from PIL import Image
     from scipy.spatial import cKDTree
@@ -203,6 +207,8 @@ def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
     if src is None:
         return None
     name = f"points_{base}" if splat == POINTS_SPLAT else f"dots_{base}"
+    if scale != 1:
+        name = f"dots{scale}x_{base}"
     d, tmp = _build_once(name, ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"))
     if tmp is None:
         return d
@@ -214,6 +220,9 @@ def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
     spacing = cKDTree(points).query(points, k=4, workers=-1)[0][:, 3]
     K = np.loadtxt(src / "intrinsic" / "intrinsic_depth.txt")
     h, w = np.asarray(Image.open(next((src / "depth").glob("*.png")))).shape
+    K[:2, :3] *= scale
+    K[:2, 2] += (scale - 1) / 2  # pixel centres: the same rays at the new size
+    h, w = h * scale, w * scale
     values = np.concatenate([colors.astype(np.float64), gt_index[:, None]], axis=1)
     for pose_file in sorted((src / "pose").glob("*.txt")):
         fid = int(pose_file.stem)
@@ -229,7 +238,7 @@ def points_scene(base: str, splat: float = POINTS_SPLAT) -> Path | None:
         )
         Image.fromarray(val[..., 3].astype(np.uint16)).save(tmp / "gt_masks" / f"{fid}.png")
     for f in ("intrinsic_depth.txt", "intrinsic_color.txt"):
-        shutil.copy(src / "intrinsic" / "intrinsic_depth.txt", tmp / "intrinsic" / f)
+        np.savetxt(tmp / "intrinsic" / f, K)
     shutil.copy(ply, tmp / f"{name}_vh_clean_2.ply")
     return _finish(src, tmp, d, gt)
 

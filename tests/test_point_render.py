@@ -14,7 +14,13 @@ from re0.evaluation.scannet import read_gt
 from re0.masks.providers import OracleProvider
 from re0.scene.config import ReadConfig, SourceConfig
 from re0.scene.ply import read_ply
-from re0.scene.point_render import close_labels, close_view, render_points, thin_hole_share
+from re0.scene.point_render import (
+    close_labels,
+    close_view,
+    front_source,
+    render_points,
+    thin_hole_share,
+)
 from re0.scene.readers import open_scene
 from re0.scene.synth import SynthConfig, write_scene
 
@@ -54,6 +60,40 @@ def test_closing_takes_the_nearest_surface_through_the_pinholes() -> None:
     closed_labels = close_labels(labels, source)
     assert (closed_labels[inside] == 1).all() and (closed_labels[far] == 2).all()
     assert np.array_equal(close_labels(labels[:60], source), labels[:60])  # another size
+
+
+def test_the_border_closes_from_its_own_dots() -> None:
+    """Pixels near the image border take a dot near them (the filters' fill value once
+    overflowed, and every border pixel took the top-left pixel instead)."""
+    depth = np.zeros((60, 80))
+    depth[1::3, 1::3] = (
+        2.0 + np.arange(20 * 27).reshape(20, 27)[: depth[1::3, 1::3].shape[0]] * 1e-3
+    )
+    h, w = depth.shape
+    source = front_source(depth, 6, 1.1)
+    sy, sx = np.divmod(source, w)
+    y, x = np.divmod(np.arange(h * w), w)
+    assert (depth.ravel()[source] > 0).all()  # every pixel from a dot
+    assert (np.hypot(sy - y, sx - x) <= 6).all()  # and a dot near it
+
+
+def test_a_dot_render_is_told_at_any_width() -> None:
+    """The hole test's radius follows the image width: the same dots drawn at twice and
+    four times the size (the focal length too: holes as many times wider) still read as
+    drawn from points, a depth camera's frame at any size does not."""
+    rng = np.random.default_rng(0)
+    wall = np.c_[rng.uniform(-2, 2, (120000, 2)), np.full(120000, 2.0)]  # ~1.2 cm apart
+    k640 = np.array([[577.0, 0.0, 319.5], [0.0, 577.0, 239.5], [0.0, 0.0, 1.0]])
+    for scale in (0.5, 1, 2, 4):
+        k = k640.copy()
+        k[:2] *= scale
+        shape = (int(480 * scale), int(640 * scale))
+        depth, _ = render_points(wall, np.zeros((len(wall), 1)), np.eye(4), k, shape,
+                                 np.zeros(len(wall)))  # fmt: skip
+        assert thin_hole_share(depth) > ReadConfig().point_render_share, scale
+        camera = np.full(shape, 2.0)
+        camera[: shape[0] // 3, : shape[1] // 4] = 0.0  # a window
+        assert thin_hole_share(camera) < 0.01, scale
 
 
 def test_a_depth_cameras_holes_are_not_thin() -> None:

@@ -19,7 +19,7 @@ from re0.scene.pixels import (
     read_rgb,
     resize_nearest,
 )
-from re0.scene.point_render import close_view, thin_hole_share
+from re0.scene.point_render import close_view, scaled_radius, thin_hole_share
 from re0.scene.selection import frame_stride, select_keyframes
 from re0.scene.types import Frame, FrameBlob, ImageSource, Scene, SceneError
 
@@ -91,6 +91,7 @@ def build_scene(
     # already; a container keeps it, so nothing more is read).
     probe = probe_depth(next(iter(kept))) if cfg.point_render == "auto" else None
     closing = csize == dsize and _point_rendered(cfg, probe, root)
+    radius = scaled_radius(cfg.point_render_radius, dsize[0])
 
     def load(fid: int) -> Frame:
         e, pose = kept[fid]
@@ -100,8 +101,7 @@ def build_scene(
         source = None
         if closing:
             color, depth, source = close_view(
-                read_rgb(e.color), native_depth(e), cfg.point_render_radius,
-                cfg.point_render_behind,
+                read_rgb(e.color), native_depth(e), radius, cfg.point_render_behind
             )  # fmt: skip
             depth = resize_nearest(depth, (h, w))
             # The crops of later stages (semantics) see the closed view too.

@@ -62,7 +62,9 @@ class ReadConfig:
     colour and depth have one size; ``off`` in ``--method paper``."""
 
     point_render_radius: int = 6
-    """Pixels (of the depth image) a dot's surface reaches when closing. Range: >= 1."""
+    """Pixels a dot's surface reaches when closing, in a 640-pixel-wide view (scaled to
+    the view's width: at twice the resolution the dots lie twice as far apart in
+    pixels). Range: >= 1."""
 
     point_render_behind: float = 1.1
     """A pixel whose depth is more than this factor behind the nearest dot's is a

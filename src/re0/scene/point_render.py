@@ -22,6 +22,17 @@ from scipy import ndimage
 _INDEX_BITS = 22
 
 
+#: Image width in pixels that the closing's radii are given at; a view of another width
+#: scales them, since its dots lie as many times further apart in pixels.
+REFERENCE_WIDTH = 640
+
+
+def scaled_radius(radius: float, width: int) -> int:
+    """``radius`` pixels of a :data:`REFERENCE_WIDTH`-wide view, in a view ``width``
+    pixels wide (at least 1)."""
+    return max(1, int(round(radius * width / REFERENCE_WIDTH)))
+
+
 def disc(radius: int) -> np.ndarray:
     """A boolean disc footprint of ``radius`` pixels."""
     r = int(radius)
@@ -30,10 +41,12 @@ def disc(radius: int) -> np.ndarray:
 
 
 def thin_hole_share(depth: np.ndarray, radius: int = 3) -> float:
-    """Share of the image that is a hole a closing of ``radius`` pixels fills: near 0
-    for a depth camera's frame, a large share for one drawn from points."""
+    """Share of the image that is a hole a closing of ``radius`` pixels (of a
+    :data:`REFERENCE_WIDTH`-wide view: scaled to the image's width) fills: near 0 for
+    a depth camera's frame, a large share for one drawn from points."""
     valid = np.asarray(depth) > 0
-    closed = ndimage.binary_closing(valid, structure=disc(radius), border_value=1)
+    r = scaled_radius(radius, valid.shape[1])
+    closed = ndimage.binary_closing(valid, structure=disc(r), border_value=1)
     return float((closed & ~valid).mean())
 
 
@@ -53,7 +66,10 @@ def front_source(depth: np.ndarray, radius: int, behind: float) -> np.ndarray:
     index = np.arange(h * w, dtype=np.int64).reshape(h, w)
     # Depth in tenths of a millimetre orders the dots (ties: the lower pixel index).
     units = np.round(d * 1e4).astype(np.int64)
-    none = np.iinfo(np.int64).max
+    # 2**62, not int64's largest: the filter's fill value (cval) goes through a float,
+    # which holds 2**62 exactly but rounds int64's largest up to 2**63, which wraps to
+    # the smallest (every pixel near the border then took the top-left pixel).
+    none = 1 << 62
     key = np.where(d > 0, (units << _INDEX_BITS) | index, none)
     near = ndimage.minimum_filter(key, footprint=disc(radius), mode="constant", cval=none)
     found = near != none
