@@ -80,6 +80,8 @@ def scene_dir(name: str) -> Path | None:
         return points_scene(name[len("dots-") :], splat=0.0)
     if name.startswith("dots2x-"):
         return points_scene(name[len("dots2x-") :], splat=0.0, scale=2)
+    if name.startswith("dotsc-"):
+        return points_scene(name[len("dotsc-") :], splat=0.0, color_camera=True)
     if name.startswith("synth"):
         from re0.scene.synth import SynthConfig, write_scene
 
@@ -183,7 +185,9 @@ POINTS_SPLAT = 0.75
 POINTS_MAX_RADIUS = 8
 
 
-def points_scene(base: str, splat: float = POINTS_SPLAT, scale: int = 1) -> Path | None:
+def points_scene(
+    base: str, splat: float = POINTS_SPLAT, scale: int = 1, color_camera: bool = False
+) -> Path | None:
     """``points-BASE``: the scan BASE with every view rendered again from its points
     (each vertex a coloured disc, nearest first) instead of its surfaces: speckled
     colour, thin depth holes between discs, and the ground-truth masks drawn the same
@@ -194,6 +198,9 @@ def points_scene(base: str, splat: float = POINTS_SPLAT, scale: int = 1) -> Path
     views are speckled and the depth is full of pinholes that show what lies behind.
     ``dots2x-BASE`` (``scale = 2``): the same dots at twice the width and height (the
     focal length doubled), so the pinholes are twice as wide in pixels.
+    ``dotsc-BASE`` (``color_camera``): the colour drawn as dots at BASE's own colour
+    camera (ScanNet's 1296 x 968 for scene0470_00), the depth and the masks at the depth
+    camera's, as a ScanNet-layout scan drawn from points comes.
     """
     from PIL import Image
     from scipy.spatial import cKDTree
@@ -209,6 +216,8 @@ def points_scene(base: str, splat: float = POINTS_SPLAT, scale: int = 1) -> Path
     name = f"points_{base}" if splat == POINTS_SPLAT else f"dots_{base}"
     if scale != 1:
         name = f"dots{scale}x_{base}"
+    if color_camera:
+        name = f"dotsc_{base}"
     d, tmp = _build_once(name, ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"))
     if tmp is None:
         return d
@@ -224,6 +233,10 @@ def points_scene(base: str, splat: float = POINTS_SPLAT, scale: int = 1) -> Path
     K[:2, 2] += (scale - 1) / 2  # pixel centres: the same rays at the new size
     h, w = h * scale, w * scale
     values = np.concatenate([colors.astype(np.float64), gt_index[:, None]], axis=1)
+    Kc, hc, wc = K, h, w
+    if color_camera:
+        Kc = np.loadtxt(src / "intrinsic" / "intrinsic_color.txt")
+        wc, hc = Image.open(next((src / "color").glob("*.jpg"))).size
     for pose_file in sorted((src / "pose").glob("*.txt")):
         fid = int(pose_file.stem)
         pose = np.loadtxt(pose_file)
@@ -233,12 +246,14 @@ def points_scene(base: str, splat: float = POINTS_SPLAT, scale: int = 1) -> Path
         )
         mm = np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)
         Image.fromarray(mm).save(tmp / "depth" / f"{fid}.png")
-        Image.fromarray(val[..., :3].astype(np.uint8)).save(
-            tmp / "color" / f"{fid}.jpg", quality=95
-        )
+        color = val[..., :3]
+        if color_camera:
+            color = render_points(points, colors.astype(np.float64), pose, Kc, (hc, wc),
+                                  spacing * splat, POINTS_MAX_RADIUS)[1]  # fmt: skip
+        Image.fromarray(color.astype(np.uint8)).save(tmp / "color" / f"{fid}.jpg", quality=95)
         Image.fromarray(val[..., 3].astype(np.uint16)).save(tmp / "gt_masks" / f"{fid}.png")
-    for f in ("intrinsic_depth.txt", "intrinsic_color.txt"):
-        np.savetxt(tmp / "intrinsic" / f, K)
+    np.savetxt(tmp / "intrinsic" / "intrinsic_depth.txt", K)
+    np.savetxt(tmp / "intrinsic" / "intrinsic_color.txt", Kc)
     shutil.copy(ply, tmp / f"{name}_vh_clean_2.ply")
     return _finish(src, tmp, d, gt)
 

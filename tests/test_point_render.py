@@ -178,6 +178,44 @@ def test_masks_drawn_on_the_raw_views_are_closed_with_them(rooms: tuple[Path, Pa
     assert (closed[frame.depth > 0] > 0).mean() > 0.97
 
 
+def test_colour_of_another_size_is_taken_from_the_cloud(
+    rooms: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A ScanNet-layout scan drawn from points: colour dots at twice the depth's size
+    (their own pinholes, which no depth tells apart). Closed, every pixel with depth has
+    the colour of the cloud point its dot was drawn from: the same colour as the scan
+    whose colour was drawn with its depth, and nothing like the raw dotted colour."""
+    _, dots = rooms
+    big = tmp_path / "dotsc"
+    shutil.copytree(dots, big)
+    (big / "dots_vh_clean_2.ply").rename(big / "dotsc_vh_clean_2.ply")
+    (big / "gt" / "dots.txt").rename(big / "gt" / "dotsc.txt")
+    points, colours = read_ply(big / "dotsc_vh_clean_2.ply")
+    k2 = np.loadtxt(big / "intrinsic" / "intrinsic_depth.txt")
+    k2[:2, :3] *= 2
+    k2[:2, 2] += 0.5
+    np.savetxt(big / "intrinsic" / "intrinsic_color.txt", k2)
+    sub = slice(None, None, 3)
+    for pose_file in sorted((big / "pose").glob("*.txt")):
+        _, rgb = render_points(points[sub], colours[sub].astype(np.float64),
+                               np.loadtxt(pose_file), k2, (480, 640),
+                               np.zeros(len(points[sub])))  # fmt: skip
+        Image.fromarray(rgb.astype(np.uint8)).save(big / "color" / f"{pose_file.stem}.jpg")
+    scene, said = _open(big)
+    same, _ = _open(dots)
+    raw, _ = _open(big, "off")
+    assert len(said) == 1
+    fid = scene.frame_ids[5]
+    a, b, c = scene.load_frame(fid), same.load_frame(fid), raw.load_frame(fid)
+    assert np.array_equal(a.depth, b.depth)  # the depth closes as before
+    on = a.depth > 0
+    # JPEG and the resampling to 240 x 320 blur both a little.
+    diff = np.abs(a.color.astype(int) - b.color.astype(int))[on].mean()
+    assert diff < 12
+    assert np.abs(c.color.astype(int) - b.color.astype(int))[on].mean() > 3 * diff
+    assert a.color_intrinsics == b.color_intrinsics  # the depth camera's
+
+
 def test_a_depth_camera_scan_is_read_as_it_was(rooms: tuple[Path, Path]) -> None:
     room, _ = rooms
     scene, said = _open(room)

@@ -5,6 +5,7 @@ for every layout alike."""
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,20 +20,33 @@ from re0.scene.pixels import (
     read_rgb,
     resize_nearest,
 )
-from re0.scene.point_render import close_view, scaled_radius, thin_hole_share
+from re0.scene.point_render import (
+    close_view,
+    cloud_colour,
+    front_source,
+    scaled_radius,
+    thin_hole_share,
+)
 from re0.scene.selection import frame_stride, select_keyframes
 from re0.scene.types import Frame, FrameBlob, ImageSource, Scene, SceneError
 
 
 def build_scene(
-    listing: FrameListing, cfg: ReadConfig, cameras: Cameras, depth_scale: float
+    listing: FrameListing,
+    cfg: ReadConfig,
+    cameras: Cameras,
+    depth_scale: float,
+    cloud: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> Scene:
     """Pick every k-th listed frame, drop those whose files or pose are unusable (one
     warning counts them), keep the key frames, and wrap the rest lazily.
 
     Colour and depth sizes come from the first used frame's headers; every other frame
     is checked against them when it loads (the error names the file). ``cameras`` is
-    called once, for those sizes, unless a frame brings its own.
+    called once, for those sizes, unless a frame brings its own. ``cloud`` gives the
+    scan's points and colours when a frame is first closed (they are read after the
+    frames are listed): views drawn from points whose colour has another size than
+    their depth take their colour from it (:func:`re0.scene.point_render.cloud_colour`).
 
     Raises
     ------
@@ -90,8 +104,24 @@ def build_scene(
     # The first frame tells how the views were made (its depth is decoded for the sizes
     # already; a container keeps it, so nothing more is read).
     probe = probe_depth(next(iter(kept))) if cfg.point_render == "auto" else None
-    closing = csize == dsize and _point_rendered(cfg, probe, root)
+    # Colour of another size than the depth is closed through the cloud's colours.
+    closing = (csize == dsize or cloud is not None) and _point_rendered(cfg, probe, root)
     radius = scaled_radius(cfg.point_render_radius, dsize[0])
+    lookup: list[tuple[Callable[[np.ndarray], np.ndarray], np.ndarray] | None] = []
+
+    def cloud_lookup() -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray] | None:
+        """The cloud's nearest-point search and colours, built at the first use; None
+        when the scan has no coloured cloud (then only the depth is closed)."""
+        if not lookup:
+            from scipy.spatial import cKDTree
+
+            pts, cols = cloud() if cloud is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
+            if len(pts) == 0 or not np.ptp(cols, axis=0).any():
+                lookup.append(None)
+            else:
+                tree = cKDTree(pts)
+                lookup.append((lambda q: tree.query(q, workers=-1)[1], np.asarray(cols)))
+        return lookup[0]
 
     def load(fid: int) -> Frame:
         e, pose = kept[fid]
@@ -99,13 +129,22 @@ def build_scene(
         proc_k = depth_k.scaled(w, h)
         color_src: ImageSource = e.color
         source = None
-        if closing:
+        if closing and csize == dsize:
             color, depth, source = close_view(
                 read_rgb(e.color), native_depth(e), radius, cfg.point_render_behind
             )  # fmt: skip
             depth = resize_nearest(depth, (h, w))
             # The crops of later stages (semantics) see the closed view too.
             color_src = FrameBlob(str(e.color), lambda: color)
+        elif closing:  # colour of another size: closed through the cloud, if coloured
+            raw = native_depth(e)
+            source = front_source(raw, radius, cfg.point_render_behind).reshape(raw.shape)
+            depth = resize_nearest(raw.ravel()[source.ravel()].reshape(raw.shape), (h, w))
+            source = source.astype(np.int32)
+            if (found := cloud_lookup()) is not None:
+                k = depth_k
+                cloud_rgb = cloud_colour(raw, source, k.fx, k.fy, k.cx, k.cy, pose, *found)
+                color_src, color_k = FrameBlob(str(e.color), lambda: cloud_rgb), depth_k
         else:
             depth = load_depth_any(
                 e.depth, native, (h, w), depth_scale, cfg.max_depth, listing.invalid

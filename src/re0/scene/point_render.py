@@ -15,6 +15,8 @@ thin, which is how a scan is told to be one.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy import ndimage
 
@@ -91,6 +93,38 @@ def close_view(
     closed_color = np.asarray(color).reshape(h * w, -1)[source].reshape(color.shape)
     closed_depth = np.asarray(depth).ravel()[source].reshape(h, w)
     return closed_color, closed_depth, source.reshape(h, w).astype(np.int32)
+
+
+def cloud_colour(
+    depth: np.ndarray,
+    source: np.ndarray,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    pose: np.ndarray,
+    nearest: Callable[[np.ndarray], np.ndarray],
+    colors: np.ndarray,
+) -> np.ndarray:
+    """The colour of a closed view (the raw ``depth`` and :func:`close_view`'s
+    ``source``, both (h, w)) taken from the cloud it was drawn from: every pixel closed
+    from a dot gets the colour of the cloud point ``nearest`` (world points (n, 3) ->
+    indices (n,)) finds where that dot lies (through the depth camera ``fx fy cx cy``
+    and the camera-to-world ``pose``), 0 elsewhere. For a scan whose colour was drawn
+    at another size than its depth: there the colour's own pinholes and see-through
+    dots cannot be told apart, since the colour image has no depth of its own."""
+    h, w = depth.shape
+    out = np.zeros((h * w, 3), np.uint8)
+    src = source.ravel()
+    on = depth.ravel()[src] > 0
+    # One lookup per source dot; the pixels closed from it share its colour.
+    dots, back = np.unique(src[on], return_inverse=True)
+    v, u = np.divmod(dots, w)
+    z = depth.ravel()[dots]
+    cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+    world = cam @ pose[:3, :3].T + pose[:3, 3]
+    out[on] = colors[nearest(world)][back.ravel()]
+    return out.reshape(h, w, 3)
 
 
 def close_labels(labels: np.ndarray, source: np.ndarray | None) -> np.ndarray:

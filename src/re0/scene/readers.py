@@ -157,7 +157,10 @@ def open_scene(
             f"{root}: the {spec.name} layout gives no camera intrinsics; give them with "
             "--intrinsics FX,FY,CX,CY"
         )
-    scene = build_scene(listing, read, cameras, source.depth_scale or listing.depth_scale)
+    scene = build_scene(
+        listing, read, cameras, source.depth_scale or listing.depth_scale,
+        lambda: (scene.points, scene.colors),
+    )  # fmt: skip
     cloud_path: Path | None
     if read.ply is not None:
         cloud_path = find_point_cloud(listing.root, listing.name, read.ply)
