@@ -58,8 +58,10 @@ class ReadConfig:
     ``scene/point_render.py``): ``auto`` closes them when the scan's first frame has
     more than ``point_render_share`` thin holes, ``on`` always, ``off`` never. Closing
     gives every pixel the nearest dot's colour and depth within
-    ``point_render_radius`` (and masks drawn on the raw views the same). Only where
-    colour and depth have one size; ``off`` in ``--method paper``."""
+    ``point_render_radius`` (and masks drawn on the raw views the same). Where the
+    colour has another size than the depth (ScanNet's layout), the depth's dots close
+    and each pixel takes the colour of the cloud point under its dot, in the depth
+    camera (a cloud without colours: the depth only). ``off`` in ``--method paper``."""
 
     point_render_radius: int = 6
     """Pixels a dot's surface reaches when closing, in a 640-pixel-wide view (scaled to

@@ -10,7 +10,11 @@ letting every pixel take the nearest surface within a few pixels: the dot with t
 smallest depth in a small disc, for the pixels with no depth and for those whose depth
 lies well behind it (the see-through dots). Real depth cameras leave holes as blobs
 (shadows, glass, range), which a small closing leaves alone; a dot render's holes are
-thin, which is how a scan is told to be one.
+thin, which is how a scan is told to be one. When the colour was drawn at another size
+than the depth (ScanNet's layout: 1296 x 968 colour, 640 x 480 depth), its own dots
+cannot be told from what shows through them (the colour has no depth); each closed
+depth pixel then takes the colour of the cloud point its dot was drawn from
+(:func:`cloud_colour`).
 """
 
 from __future__ import annotations
