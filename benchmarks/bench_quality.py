@@ -11,7 +11,9 @@ views and approximate ground truth), and either as a mesh-free scan (``fused-syn
 ``fused-scene0470_00``: noisy poses and depth, the cloud fused from the frames, ground
 truth by nearest point; :func:`fused_scene`) or with its views drawn again from its
 points (``points-BASE``: each point a disc that closes the surface; ``dots-BASE``: each
-point a dot, speckled views with pinholes; :func:`points_scene`). Every row is one
+point a dot, speckled views with pinholes; ``dots2x-``, ``dotsc-`` and ``dotscm-BASE``:
+the dots at twice the size, the colour at the colour camera, the masks too;
+:func:`points_scene`). Every row is one
 ``re0 segment`` run (:func:`re0.run.segment_scene` with the variant's
 :class:`re0.config.RunConfig`, no embedder, into a temporary folder), scored on its
 submission (instances and unions).
@@ -82,6 +84,8 @@ def scene_dir(name: str) -> Path | None:
         return points_scene(name[len("dots2x-") :], splat=0.0, scale=2)
     if name.startswith("dotsc-"):
         return points_scene(name[len("dotsc-") :], splat=0.0, color_camera=True)
+    if name.startswith("dotscm-"):
+        return points_scene(name[len("dotscm-") :], splat=0.0, color_camera=True, masks_color=True)
     if name.startswith("synth"):
         from re0.scene.synth import SynthConfig, write_scene
 
@@ -186,7 +190,11 @@ POINTS_MAX_RADIUS = 8
 
 
 def points_scene(
-    base: str, splat: float = POINTS_SPLAT, scale: int = 1, color_camera: bool = False
+    base: str,
+    splat: float = POINTS_SPLAT,
+    scale: int = 1,
+    color_camera: bool = False,
+    masks_color: bool = False,
 ) -> Path | None:
     """``points-BASE``: the scan BASE with every view rendered again from its points
     (each vertex a coloured disc, nearest first) instead of its surfaces: speckled
@@ -201,6 +209,8 @@ def points_scene(
     ``dotsc-BASE`` (``color_camera``): the colour drawn as dots at BASE's own colour
     camera (ScanNet's 1296 x 968 for scene0470_00), the depth and the masks at the depth
     camera's, as a ScanNet-layout scan drawn from points comes.
+    ``dotscm-BASE`` (``masks_color``): as ``dotsc-BASE`` with the ground-truth masks drawn
+    as dots at the colour camera too (ScanNet's 2-D labels are at the colour size).
     """
     from PIL import Image
     from scipy.spatial import cKDTree
@@ -217,7 +227,7 @@ def points_scene(
     if scale != 1:
         name = f"dots{scale}x_{base}"
     if color_camera:
-        name = f"dotsc_{base}"
+        name = f"dotscm_{base}" if masks_color else f"dotsc_{base}"
     d, tmp = _build_once(name, ("color", "depth", "pose", "intrinsic", "gt", "gt_masks"))
     if tmp is None:
         return d
@@ -246,12 +256,16 @@ def points_scene(
         )
         mm = np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)
         Image.fromarray(mm).save(tmp / "depth" / f"{fid}.png")
+        labels = val[..., 3]
         color = val[..., :3]
         if color_camera:
-            color = render_points(points, colors.astype(np.float64), pose, Kc, (hc, wc),
-                                  spacing * splat, POINTS_MAX_RADIUS)[1]  # fmt: skip
+            cval = render_points(points, values, pose, Kc, (hc, wc),
+                                 spacing * splat, POINTS_MAX_RADIUS)[1]  # fmt: skip
+            color = cval[..., :3]
+            if masks_color:
+                labels = cval[..., 3]
         Image.fromarray(color.astype(np.uint8)).save(tmp / "color" / f"{fid}.jpg", quality=95)
-        Image.fromarray(val[..., 3].astype(np.uint16)).save(tmp / "gt_masks" / f"{fid}.png")
+        Image.fromarray(labels.astype(np.uint16)).save(tmp / "gt_masks" / f"{fid}.png")
     np.savetxt(tmp / "intrinsic" / "intrinsic_depth.txt", K)
     np.savetxt(tmp / "intrinsic" / "intrinsic_color.txt", Kc)
     shutil.copy(ply, tmp / f"{name}_vh_clean_2.ply")
