@@ -62,9 +62,14 @@ class SuperpointConfig:
     crease, so without this a chain of small normal steps would join a table top to its
     legs and the floor; crease points stay single and keep their own labels. Range: >= 0."""
 
-    max_color_diff: float = 0.05
+    max_color_diff: float = 0.08
     """RGB distance in [0, 1] units (Euclidean over the three channels): neighbours whose
-    colours differ more are not joined (a picture on a wall, a rug on the floor). Range: >= 0."""
+    colours differ more are not joined (a picture on a wall, a rug on the floor). Low
+    enough to part objects of different colour, high enough that a textured surface
+    (wood grain, fabric, a printed pattern) stays in patches: neighbouring points of one
+    texture differ by more than a few per cent, and a point that joins nothing keeps its
+    own label, so at an object's border the snapping to superpoints then does nothing.
+    Range: >= 0."""
 
     min_flat_frac: float = 0.1
     """Build the graph only when at least this share of the cloud passes the flatness
