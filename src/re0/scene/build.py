@@ -4,6 +4,7 @@ for every layout alike."""
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -21,9 +22,9 @@ from re0.scene.pixels import (
     resize_nearest,
 )
 from re0.scene.point_render import (
+    close_depth,
     close_view,
     cloud_colour,
-    front_source,
     scaled_radius,
     thin_hole_share,
 )
@@ -107,21 +108,18 @@ def build_scene(
     # Colour of another size than the depth is closed through the cloud's colours.
     closing = (csize == dsize or cloud is not None) and _point_rendered(cfg, probe, root)
     radius = scaled_radius(cfg.point_render_radius, dsize[0])
-    lookup: list[tuple[Callable[[np.ndarray], np.ndarray], np.ndarray] | None] = []
 
+    @functools.cache
     def cloud_lookup() -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray] | None:
         """The cloud's nearest-point search and colours, built at the first use; None
         when the scan has no coloured cloud (then only the depth is closed)."""
-        if not lookup:
-            from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree
 
-            pts, cols = cloud() if cloud is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
-            if len(pts) == 0 or not np.ptp(cols, axis=0).any():
-                lookup.append(None)
-            else:
-                tree = cKDTree(pts)
-                lookup.append((lambda q: tree.query(q, workers=-1)[1], np.asarray(cols)))
-        return lookup[0]
+        pts, cols = cloud() if cloud is not None else (np.zeros((0, 3)), np.zeros((0, 3)))
+        if len(pts) == 0 or not np.ptp(cols, axis=0).any():
+            return None
+        tree = cKDTree(pts)
+        return lambda q: tree.query(q, workers=-1)[1], np.asarray(cols)
 
     def load(fid: int) -> Frame:
         e, pose = kept[fid]
@@ -138,12 +136,10 @@ def build_scene(
             color_src = FrameBlob(str(e.color), lambda: color)
         elif closing:  # colour of another size: closed through the cloud, if coloured
             raw = native_depth(e)
-            source = front_source(raw, radius, cfg.point_render_behind).reshape(raw.shape)
-            depth = resize_nearest(raw.ravel()[source.ravel()].reshape(raw.shape), (h, w))
-            source = source.astype(np.int32)
+            depth, source = close_depth(raw, radius, cfg.point_render_behind)
+            depth = resize_nearest(depth, (h, w))
             if (found := cloud_lookup()) is not None:
-                k = depth_k
-                cloud_rgb = cloud_colour(raw, source, k.fx, k.fy, k.cx, k.cy, pose, *found)
+                cloud_rgb = cloud_colour(raw, source, depth_k, pose, *found)
                 color_src, color_k = FrameBlob(str(e.color), lambda: cloud_rgb), depth_k
         else:
             depth = load_depth_any(

@@ -24,6 +24,9 @@ from collections.abc import Callable
 import numpy as np
 from scipy import ndimage
 
+from re0.scene.fuse import backproject
+from re0.scene.types import Intrinsics
+
 #: Bits of the pixel index in the z-buffer key (images up to 4 M pixels).
 _INDEX_BITS = 22
 
@@ -86,49 +89,46 @@ def front_source(depth: np.ndarray, radius: int, behind: float) -> np.ndarray:
     return source.ravel()
 
 
+def close_depth(depth: np.ndarray, radius: int, behind: float) -> tuple[np.ndarray, np.ndarray]:
+    """A point-rendered view's depth (h, w) with every pixel taken from its nearest
+    surface, and that source (:func:`front_source`, as an (h, w) int32 array:
+    :func:`close_labels` closes masks drawn on the raw view with it)."""
+    h, w = depth.shape
+    source = front_source(depth, radius, behind)
+    return np.asarray(depth).ravel()[source].reshape(h, w), source.reshape(h, w).astype(np.int32)
+
+
 def close_view(
     color: np.ndarray, depth: np.ndarray, radius: int, behind: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A point-rendered view's colour (h, w, 3) and depth (h, w), same size, with every
-    pixel taken from its nearest surface, and that source (:func:`front_source`, as an
-    (h, w) array: :func:`close_labels` closes masks drawn on the raw view with it)."""
-    source = front_source(depth, radius, behind)
-    h, w = depth.shape
-    closed_color = np.asarray(color).reshape(h * w, -1)[source].reshape(color.shape)
-    closed_depth = np.asarray(depth).ravel()[source].reshape(h, w)
-    return closed_color, closed_depth, source.reshape(h, w).astype(np.int32)
+    """:func:`close_depth`, with the colour (h, w, 3) of the same size closed alike:
+    the closed colour, depth and source."""
+    closed_depth, source = close_depth(depth, radius, behind)
+    closed_color = np.asarray(color).reshape(source.size, -1)[source.ravel()]
+    return closed_color.reshape(color.shape), closed_depth, source
 
 
 def cloud_colour(
     depth: np.ndarray,
     source: np.ndarray,
-    fx: float,
-    fy: float,
-    cx: float,
-    cy: float,
+    intrinsics: Intrinsics,
     pose: np.ndarray,
     nearest: Callable[[np.ndarray], np.ndarray],
     colors: np.ndarray,
 ) -> np.ndarray:
-    """The colour of a closed view (the raw ``depth`` and :func:`close_view`'s
+    """The colour of a closed view (the raw ``depth`` and :func:`close_depth`'s
     ``source``, both (h, w)) taken from the cloud it was drawn from: every pixel closed
     from a dot gets the colour of the cloud point ``nearest`` (world points (n, 3) ->
-    indices (n,)) finds where that dot lies (through the depth camera ``fx fy cx cy``
+    indices (n,)) finds where that dot lies (through the depth camera ``intrinsics``
     and the camera-to-world ``pose``), 0 elsewhere. For a scan whose colour was drawn
     at another size than its depth: there the colour's own pinholes and see-through
     dots cannot be told apart, since the colour image has no depth of its own."""
     h, w = depth.shape
-    out = np.zeros((h * w, 3), np.uint8)
-    src = source.ravel()
-    on = depth.ravel()[src] > 0
-    # One lookup per source dot; the pixels closed from it share its colour.
-    dots, back = np.unique(src[on], return_inverse=True)
-    v, u = np.divmod(dots, w)
-    z = depth.ravel()[dots]
-    cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
-    world = cam @ pose[:3, :3].T + pose[:3, 3]
-    out[on] = colors[nearest(world)][back.ravel()]
-    return out.reshape(h, w, 3)
+    # One lookup per dot; the pixels closed from it share its colour.
+    world, dots = backproject(depth, intrinsics, pose)
+    dot_rgb = np.zeros((h * w, 3), np.uint8)
+    dot_rgb[dots] = colors[nearest(world)]
+    return dot_rgb[source.ravel()].reshape(h, w, 3)
 
 
 def close_labels(labels: np.ndarray, source: np.ndarray | None) -> np.ndarray:
