@@ -6,7 +6,8 @@
         [--key-motion 0.1,8] [--pose-noise 1.0,0.02]
 
 Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
-system temp folder), ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
+system temp folder; ``clutterS``: the same room with pillows on the couch, a book and
+shoes, ``SynthConfig.clutter``), ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
 views and approximate ground truth), and either as a mesh-free scan (``fused-synthS``,
 ``fused-scene0470_00``: noisy poses and depth, the cloud fused from the frames, ground
 truth by nearest point; :func:`fused_scene`) or with its views drawn again from its
@@ -86,13 +87,14 @@ def scene_dir(name: str) -> Path | None:
         return points_scene(name[len("dotsc-") :], splat=0.0, color_camera=True)
     if name.startswith("dotscm-"):
         return points_scene(name[len("dotscm-") :], splat=0.0, color_camera=True, masks_color=True)
-    if name.startswith("synth"):
+    if name.startswith(("synth", "clutter")):
         from re0.scene.synth import SynthConfig, write_scene
 
-        seed = int(name[5:] or 0)
-        d = WORK / f"synth_{seed:03d}"
+        clutter = name.startswith("clutter")
+        seed = int(name[len("clutter") if clutter else len("synth") :] or 0)
+        d = WORK / (f"clutter_{seed:03d}" if clutter else f"synth_{seed:03d}")
         if not (d / "gt").exists():
-            write_scene(d, SynthConfig(seed=seed))
+            write_scene(d, SynthConfig(seed=seed, clutter=clutter))
         return d
     d = SHARED / name
     return d if d.is_dir() else None

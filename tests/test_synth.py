@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +80,44 @@ def test_objects_and_classes(scene: SynthScene) -> None:
 
 
 @pytest.mark.skipif(not CLASSES_TSV.exists(), reason="ScanNet200 class list not present")
+def test_clutter_adds_small_objects_to_the_same_room() -> None:
+    """``clutter``: two pillows on the couch, a book on the coffee table and a pair of
+    shoes on the floor, each seen, and the seed's furniture where it was."""
+    small = {"frames": 60, "color_size": (48, 64), "depth_size": (48, 64)}
+    plain = generate(SynthConfig(seed=2, **small))
+    busy = generate(SynthConfig(seed=2, clutter=True, **small))
+    added = Counter(o.class_name for o in busy.objects)
+    added.subtract(o.class_name for o in plain.objects)
+    assert +added == Counter({"pillow": 2, "book": 1, "shoe": 2})
+    small_things = ("pillow", "book", "shoe")
+    assert all(o.n_points > 0 for o in busy.objects if o.class_name in small_things)
+    np.testing.assert_array_equal(busy.room, plain.room)
+
+    def centres(sc: SynthScene) -> list[tuple[str, np.ndarray]]:
+        return [
+            (o.class_name, sc.points[sc.point_instance == o.instance].mean(axis=0))
+            for o in sc.objects
+            if o.class_name not in small_things and o.class_id not in STRUCTURAL_CLASSES
+        ]
+
+    for (name_a, c_a), (name_b, c_b) in zip(centres(plain), centres(busy), strict=True):
+        assert name_a == name_b
+        # Seen from another path, a surface's points differ a little.
+        assert np.linalg.norm(c_a[:2] - c_b[:2]) < 0.15, name_a
+    # The couch's pillows lie on its seat, inside its footprint.
+    couch_id = next(o.instance for o in busy.objects if o.class_id == 6)
+    couch = busy.points[busy.point_instance == couch_id]
+    lo, hi = couch.min(axis=0), couch.max(axis=0)
+    on_couch = 0
+    for o in busy.objects:
+        pts = busy.points[busy.point_instance == o.instance]
+        if o.class_name == "pillow" and pts[:, 2].min() > 0.38:
+            on_couch += bool(
+                np.all(pts[:, :2] >= lo[:2] - 0.02) & np.all(pts[:, :2] <= hi[:2] + 0.02)
+            )
+    assert on_couch == 2
+
+
 def test_class_ids_match_scannet200() -> None:
     rows = [line.split("\t") for line in CLASSES_TSV.read_text().splitlines()[1:] if line]
     names = {int(i): n for i, n in rows}

@@ -74,7 +74,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         raise SceneError(f"--holes {args.holes}: must be in [0, 1)")
     target: Path = args.out
     _synth_target(target, args.force)
-    cfg = SynthConfig(seed=args.seed, frames=args.frames)
+    cfg = SynthConfig(seed=args.seed, frames=args.frames, clutter=args.clutter)
     if args.depth_noise is not None:
         cfg.depth_noise = args.depth_noise
     if args.holes is not None:
@@ -207,6 +207,12 @@ def add_parsers(sub: Any) -> None:
         type=int,
         default=SynthConfig.frames,
         help=f"camera frames (default: {SynthConfig.frames})",
+    )
+    s.add_argument(
+        "--clutter",
+        action="store_true",
+        help="also small things on and beside the furniture: pillows on the couch, a book "
+        "on the coffee table, shoes on the floor (the same room otherwise)",
     )
     s.add_argument(
         "--depth-noise",

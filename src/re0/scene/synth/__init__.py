@@ -94,7 +94,8 @@ def generate(config: SynthConfig | None = None) -> SynthScene:
         float(rng.uniform(4.2, 4.8)),
         float(rng.uniform(2.5, 2.8)),
     )
-    placed = _layout(rng, width, depth)
+    clutter = np.random.default_rng([config.seed, 2]) if config.clutter else None
+    placed = _layout(rng, width, depth, clutter)
     table, objects = _room_table(rng, width, depth, height, placed)
     room = np.array([width, depth, height], dtype=np.float32)
     k_color, k_depth = _intrinsics(config)

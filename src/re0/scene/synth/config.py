@@ -28,6 +28,7 @@ CLASS_NAMES: dict[int, str] = {
     11: "bed",
     13: "pillow",
     15: "picture",
+    22: "book",
     18: "bookshelf",
     19: "monitor",
     24: "coffee table",
@@ -36,6 +37,7 @@ CLASS_NAMES: dict[int, str] = {
     34: "nightstand",
     40: "plant",
     56: "trash can",
+    63: "shoe",
 }
 
 #: Classes that make up the room itself rather than objects in it.
@@ -69,6 +71,13 @@ class SynthConfig:
     """Mean camera height above the floor, metres (hand-held scanning height)."""
     jpeg_quality: int = 90
     """JPEG quality of the written colour images."""
+    clutter: bool = False
+    """Also small things on and beside the furniture: two pillows on the couch (half the
+    time in its fabric), a book on the coffee table, a pair of shoes on the floor: the
+    small, touching objects of a lived-in room (ScanNet's living rooms), which the
+    furniture alone does not have. Drawn from a random stream of their own, so the room
+    and its furniture stay those of the seed without them (the camera path may differ:
+    it looks at the objects)."""
 
     def __post_init__(self) -> None:
         if self.frames < 1:

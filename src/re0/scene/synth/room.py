@@ -101,8 +101,15 @@ class _Layout:
         return None
 
 
-def _layout(rng: np.random.Generator, width: float, depth: float) -> list[_Placed]:
-    """Furnish the room: wall groups first, then the dining set, door, extras, pictures."""
+def _layout(
+    rng: np.random.Generator,
+    width: float,
+    depth: float,
+    clutter: np.random.Generator | None = None,
+) -> list[_Placed]:
+    """Furnish the room: wall groups first, then the dining set, door, extras, pictures;
+    with ``clutter`` (its own random stream, so the room around stays the same) small
+    things on and beside the furniture too (:func:`_clutter_pillows`, a book, shoes)."""
     pal = iter(_palette(rng, 40))
     lay = _Layout(width, depth, rng)
     u = rng.uniform
@@ -137,15 +144,19 @@ def _layout(rng: np.random.Generator, width: float, depth: float) -> list[_Place
     couch = _Obj(6, _couch(rng, cl, cd, next(pal)), 0.45 + cl / 2, 0.03 + cd / 2)
     flamp = _Obj(28, _floor_lamp(rng, next(pal)), 0.2, 0.25)
     tl, tw = float(u(0.8, 1.1)), float(u(0.45, 0.55))
+    ct_h = float(u(0.38, 0.45))
     ctable = _Obj(
         24,
-        _table(rng, tl, tw, float(u(0.38, 0.45)), next(pal)),
+        _table(rng, tl, tw, ct_h, next(pal)),
         0.45 + cl / 2 + jitter(0.1),
         0.03 + cd + float(u(0.3, 0.4)) + tw / 2,
         0.0,
         jitter(0.08),
     )
-    groups.append(([couch, flamp, ctable], 0.45 + cl))
+    lounge = [couch, flamp, ctable]
+    if clutter is not None:
+        lounge += _clutter_lounge(clutter, couch, cl, cd, ctable, ct_h)
+    groups.append((lounge, 0.45 + cl))
 
     # Work corner: desk, monitor, office chair in front of it, a bin beside it.
     dw, dd, dh = float(u(1.1, 1.4)), float(u(0.6, 0.7)), float(u(0.73, 0.77))
@@ -255,6 +266,9 @@ def _layout(rng: np.random.Generator, width: float, depth: float) -> list[_Place
                 lay.placed += items
                 break
 
+    if clutter is not None:
+        _place_shoes(clutter, lay, frames)
+
     # Pictures: on a wall above whatever is lower than them.
     for _ in range(2):
         parts, pw, ph = _picture(rng, next(pal))
@@ -279,6 +293,54 @@ def _layout(rng: np.random.Generator, width: float, depth: float) -> list[_Place
                 lay.placed.append(item)
                 break
     return lay.placed
+
+
+def _clutter_lounge(
+    rng: np.random.Generator, couch: _Obj, cl: float, cd: float, ctable: _Obj, ct_h: float
+) -> list[_Obj]:
+    """Two pillows against the couch's back (half the time in the couch's own fabric, as
+    often in real living rooms, else a colour of their own) and a book on the coffee
+    table: small objects lying on larger ones."""
+    pal = _palette(rng, 4)
+    fabric = couch.parts[1].color
+    out = []
+    for side in (-1.0, 1.0):
+        same = rng.random() < 0.5
+        color = np.clip(fabric * rng.uniform(1.05, 1.2), 0, 1) if same else pal[int(side > 0)]
+        size = (float(rng.uniform(0.38, 0.45)), 0.14, float(rng.uniform(0.34, 0.42)))
+        part = _box((0, 0, size[2] / 2), size, color, (0.1, 0, 0.0, 0.05))
+        x = couch.x + side * (cl / 2 - 0.45) + float(rng.uniform(-0.05, 0.05))
+        y = couch.y - cd / 2 + 0.28
+        out.append(_Obj(13, [part], x, y, 0.42, float(rng.uniform(-0.15, 0.15))))
+    size = (float(rng.uniform(0.2, 0.26)), float(rng.uniform(0.15, 0.19)), 0.035)
+    book = _box((0, 0, size[2] / 2), size, pal[2], (0.05, 0.0, 0.0, 0.05))
+    bx = ctable.x + float(rng.uniform(-0.2, 0.2))
+    out.append(_Obj(22, [book], bx, ctable.y, ct_h, float(rng.uniform(-0.6, 0.6))))
+    return out
+
+
+def _place_shoes(
+    rng: np.random.Generator, lay: _Layout, frames: list[tuple[np.ndarray, np.ndarray, float]]
+) -> None:
+    """A pair of shoes on the floor near a wall: two small, dark objects side by side."""
+    dark = _palette(rng, 1)[0] * 0.35
+    pair = []
+    for side in (-1.0, 1.0):
+        parts = [
+            _box((0, 0, 0.01), (0.1, 0.28, 0.02), np.full(3, 0.85), (0.03, 0, 0, 0.05)),
+            _box((0, -0.04, 0.05), (0.095, 0.2, 0.06), dark, (0.08, 0, 0, 0.05)),
+            _box((0, 0.03, 0.085), (0.09, 0.1, 0.05), dark * 0.9, (0.08, 0, 0, 0.05)),
+        ]
+        pair.append(_Obj(63, parts, side * 0.065, 0.0, 0.0, float(rng.uniform(-0.1, 0.1))))
+    for _ in range(200):
+        origin, ex, length = frames[int(rng.integers(4))]
+        o = origin + float(rng.uniform(0.4, length - 0.4)) * ex
+        o = o + np.array([-ex[1], ex[0]]) * float(rng.uniform(0.25, 0.6))
+        yaw = math.atan2(ex[1], ex[0]) + float(rng.uniform(-0.5, 0.5))
+        items = [_place(obj, float(o[0]), float(o[1]), yaw) for obj in pair]
+        if lay.fits(items, margin=0.04):
+            lay.placed += items
+            return
 
 
 def _room_table(
