@@ -3,12 +3,12 @@
     .venv/bin/python benchmarks/bench_quality.py [--scenes synth3,scene0470_00]
         [--masks oracle,oracle-noisy,sam] [--frame-step 10]
         [--variants paper,re0,re0-nosp] [--set superpoints.max_color_diff=0.1 ...]
-        [--key-motion 0.1,8] [--pose-noise 1.0,0.02]
+        [--key-motion 0.1,8] [--pose-noise 1.0,0.02] [--unscored 13,22,63]
 
 Scenes with ground truth: a synthetic room (``synthS`` = seed S, written once under the
-system temp folder; ``clutterS``: the same room with pillows on the couch, a book and
-shoes, ``SynthConfig.clutter``), ../shared/data/scene0470_00 (a real ScanNet mesh with rendered
-views and approximate ground truth), and either as a mesh-free scan (``fused-synthS``,
+system temp folder; ``clutterS``: the room of seed S with pillows on the couch, a book
+and shoes, ``SynthConfig.clutter``), ../shared/data/scene0470_00 (a real ScanNet mesh
+with rendered views and approximate ground truth), and either as a mesh-free scan (``fused-synthS``,
 ``fused-scene0470_00``: noisy poses and depth, the cloud fused from the frames, ground
 truth by nearest point; :func:`fused_scene`) or with its views drawn again from its
 points (``points-BASE``: each point a disc that closes the surface; ``dots-BASE``: each
@@ -352,10 +352,12 @@ def run(
     key_motion: tuple[float, float] | None = None,
     min_frames: int = 0,
     pose_noise: tuple[float, float, int] | None = None,
+    unscored: tuple[int, ...] = (),
 ) -> dict[str, Any]:
     """Segment ``scene`` as ``re0 segment`` does (:func:`re0.run.segment_scene`: the pose
     check, the mask cache, the 3D stages, the submission), into a temporary folder, and
-    score the submission's instances and unions against the ground truth."""
+    score the submission's instances and unions against the ground truth (the objects
+    of the ScanNet200 ids ``unscored`` counted as unannotated points)."""
     from re0.evaluation.diagnostics import diagnose
     from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_gt
     from re0.lift.unions import union_masks
@@ -375,6 +377,8 @@ def run(
     pi, scores = res.point_instance, res.scores
     pairs, pair_scores = res.arrays["unions"], res.arrays["union_scores"]
     gt = read_gt(scene / "gt" / f"{sc.name}.txt")
+    if unscored:
+        gt = np.where(np.isin(gt // 1000, unscored), 0, gt)
     preds = [(pi == k + 1, 0, float(scores[k])) for k in range(res.n_instances)]
     unions = union_masks(pi, pairs)
     preds += [(u, 0, float(s)) for u, s in zip(unions, pair_scores, strict=True)]
@@ -424,8 +428,17 @@ def main() -> int:
         help="perturb every frame's pose by a random rigid motion of these standard "
         "deviations (DRAW picks the random draw, default 0)",
     )
+    ap.add_argument(
+        "--unscored",
+        default="",
+        metavar="IDS",
+        help="ScanNet200 class ids (comma-separated) whose objects are scored as "
+        "unannotated points, e.g. 13,22,63: a cluttered room without its pillows, "
+        "books and shoes",
+    )
     ap.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE")
     args = ap.parse_args()
+    unscored = tuple(int(v) for v in args.unscored.split(",") if v)
     # The reader says once per scene when --min-frames shrinks the step; the header says it.
     warnings.filterwarnings("ignore", message=".*frames: frame step")
     overrides = parse_sets(args.set)
@@ -444,6 +457,8 @@ def main() -> int:
     )
     keys = f", key motion {key_motion}" if key_motion else ""
     keys += f", at least {args.min_frames} frames" if args.min_frames else ""
+    if unscored:
+        keys += f", classes {','.join(map(str, unscored))} unscored"
     if pose_noise:
         keys += f", pose noise {pose_noise[0]} deg / {pose_noise[1]} m (draw {pose_noise[2]})"
     print(f"class-agnostic ScanNet AP, frame step {args.frame_step}{keys}; overrides: {overrides}")
@@ -465,6 +480,7 @@ def main() -> int:
                     key_motion,
                     args.min_frames,
                     pose_noise,
+                    unscored,
                 )
                 off = r["pose_offset"] or {}
                 note = (
