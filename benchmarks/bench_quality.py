@@ -14,10 +14,10 @@ truth by nearest point; :func:`fused_scene`) or with its views drawn again from 
 points (``points-BASE``: each point a disc that closes the surface; ``dots-BASE``: each
 point a dot, speckled views with pinholes; ``dots2x-``, ``dotsc-`` and ``dotscm-BASE``:
 the dots at twice the size, the colour at the colour camera, the masks too;
-:func:`points_scene`). Every row is one
-``re0 segment`` run (:func:`re0.run.segment_scene` with the variant's
-:class:`re0.config.RunConfig`, no embedder, into a temporary folder), scored on its
-submission (instances and unions).
+:func:`points_scene`); ``cloud-BASE``: BASE's mesh as its vertices alone
+(:func:`cloud_scene`). Every row is one ``re0 segment`` run
+(:func:`re0.run.segment_scene` with the variant's :class:`re0.config.RunConfig`, no
+embedder, into a temporary folder), scored on its submission (instances and unions).
 Every scene runs each variant on the same masks:
 ``paper`` (the paper's text), ``re0`` (the default), ``re0-nosp`` (re0 without
 superpoint smoothing), ``re0-graph`` (a mesh's superpoints from the point graph instead
@@ -79,6 +79,8 @@ def scene_dir(name: str) -> Path | None:
         return fused_scene(name[len("fused-") :])
     if name.startswith("points-"):
         return points_scene(name[len("points-") :])
+    if name.startswith("cloud-"):
+        return cloud_scene(name[len("cloud-") :])
     if name.startswith("dots-"):
         return points_scene(name[len("dots-") :], splat=0.0)
     if name.startswith("dots2x-"):
@@ -272,6 +274,29 @@ def points_scene(
     np.savetxt(tmp / "intrinsic" / "intrinsic_color.txt", Kc)
     shutil.copy(ply, tmp / f"{name}_vh_clean_2.ply")
     return _finish(src, tmp, d, gt)
+
+
+def cloud_scene(base: str) -> Path | None:
+    """``cloud-BASE``: the scan BASE with its mesh given as its vertices alone (the
+    triangles dropped), as a scan published as a point cloud comes: the superpoints then
+    come from the point graph (or a TSDF) instead of the mesh's segmentation. Views,
+    poses, masks and ground truth are BASE's; written once."""
+    from re0.evaluation.scannet import read_gt
+    from re0.scene.files import find_point_cloud
+    from re0.scene.ply import read_ply, write_ply
+
+    src = scene_dir(base)
+    if src is None:
+        return None
+    d, tmp = _build_once("cloud_" + base.replace("-", "_"), ("gt",))
+    if tmp is None:
+        return d
+    for sub in ("color", "depth", "pose", "intrinsic", "gt_masks"):
+        if (src / sub).is_dir():
+            shutil.copytree(src / sub, tmp / sub)
+    points, colors = read_ply(find_point_cloud(src, src.name))
+    write_ply(tmp / f"{d.name}_vh_clean_2.ply", points, colors)
+    return _finish(src, tmp, d, read_gt(src / "gt" / f"{src.name}.txt"))
 
 
 def parse_sets(items: list[str]) -> dict[str, object]:
