@@ -39,7 +39,8 @@ def capture(scene: Path, masks: str) -> dict[str, Any]:
     def keep(lifter: Any, superpoints: Any, grids: Any, frame_ids: Any, counts: Any) -> Any:
         seen.update(lifter=lifter, superpoints=superpoints, grids=grids, frame_ids=frame_ids,
                     counts=counts)  # fmt: skip
-        return end_stages(lifter, superpoints, grids, frame_ids, counts)
+        seen["result"] = end_stages(lifter, superpoints, grids, frame_ids, counts)
+        return seen["result"]
 
     cfg = RunConfig(masks=masks, embedder="none")
     scan = open_scan(scene, cfg)
