@@ -46,6 +46,19 @@ def frame_score(gt: np.ndarray, pred: np.ndarray) -> float:
     return float(np.mean(list(best.values())))
 
 
+def titled_row(cells: list[tuple[np.ndarray, str]]) -> np.ndarray:
+    """Images of one height side by side, each with its title in its top-left corner."""
+    from PIL import Image, ImageDraw
+
+    row = []
+    for img, text in cells:
+        im = Image.fromarray(img)
+        ImageDraw.Draw(im).text((4, 4), text, fill=(255, 255, 255), stroke_width=2,
+                                stroke_fill=(0, 0, 0))  # fmt: skip
+        row.append(np.asarray(im))
+    return np.concatenate(row, axis=1)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="dots-scene0470_00")
@@ -53,7 +66,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(bench_quality.REPO / "docs" / "affinity.jpg"))
     args = ap.parse_args()
 
-    from PIL import Image, ImageDraw
+    from PIL import Image
 
     from re0.config import RunConfig
     from re0.evaluation.scannet import read_gt
@@ -92,13 +105,7 @@ def main() -> int:
             (overlay(frame.color, paint["without"]), f"without: {before:.2f}"),
             (overlay(frame.color, paint["with"]), f"with: {after:.2f}"),
         ]
-        row = []
-        for img, text in cells:
-            im = Image.fromarray(img)
-            ImageDraw.Draw(im).text((4, 4), text, fill=(255, 255, 255), stroke_width=2,
-                                    stroke_fill=(0, 0, 0))  # fmt: skip
-            row.append(np.asarray(im))
-        tiles.append(np.concatenate(row, axis=1))
+        tiles.append(titled_row(cells))
     Image.fromarray(np.concatenate(tiles, axis=0)).save(args.out, quality=85)
     print(f"wrote {args.out}")
     return 0

@@ -28,6 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_affinity  # noqa: E402  (segments a scene and keeps its observations)
 import bench_quality  # noqa: E402  (the scene builders: clutterS, dots-, ...)
+import figure_affinity  # noqa: E402  (its titled rows of panels)
 
 
 def purity(gt: np.ndarray, obs: Any, gid: int) -> tuple[float, int]:
@@ -51,7 +52,7 @@ def main() -> int:
     ap.add_argument("--min-points", type=int, default=200, help="object points a view must see")
     args = ap.parse_args()
 
-    from PIL import Image, ImageDraw
+    from PIL import Image
 
     from re0.evaluation.scannet import read_gt
     from re0.pictures import overlay, paint_instances
@@ -97,13 +98,7 @@ def main() -> int:
             (overlay(frame.color, paint_instances(gt_compact, o.index, o.pixel, frame.depth)),
              "ground truth"),
         ]  # fmt: skip
-        row = []
-        for img, text in cells:
-            im = Image.fromarray(img)
-            ImageDraw.Draw(im).text((4, 4), text, fill=(255, 255, 255), stroke_width=2,
-                                    stroke_fill=(0, 0, 0))  # fmt: skip
-            row.append(np.asarray(im))
-        rows.append(np.concatenate(row, axis=1))
+        rows.append(figure_affinity.titled_row(cells))
     Image.fromarray(np.concatenate(rows, axis=0)).save(args.out, quality=85)
     print(f"wrote {args.out}")
     return 0
