@@ -109,7 +109,7 @@ def _layout(
 ) -> list[_Placed]:
     """Furnish the room: wall groups first, then the dining set, door, extras, pictures;
     with ``clutter`` (its own random stream, so the room around stays the same) small
-    things on and beside the furniture too (:func:`_clutter_pillows`, a book, shoes)."""
+    things on and beside the furniture too (:func:`_clutter_lounge`, :func:`_place_shoes`)."""
     pal = iter(_palette(rng, 40))
     lay = _Layout(width, depth, rng)
     u = rng.uniform
