@@ -79,7 +79,6 @@ def test_objects_and_classes(scene: SynthScene) -> None:
         assert CLASS_NAMES[o.class_id] == o.class_name
 
 
-@pytest.mark.skipif(not CLASSES_TSV.exists(), reason="ScanNet200 class list not present")
 def test_clutter_adds_small_objects_to_the_same_room() -> None:
     """``clutter``: two pillows on the couch, a book on the coffee table and a pair of
     shoes on the floor, each seen, and the seed's furniture where it was."""
@@ -118,6 +117,7 @@ def test_clutter_adds_small_objects_to_the_same_room() -> None:
     assert on_couch == 2
 
 
+@pytest.mark.skipif(not CLASSES_TSV.exists(), reason="ScanNet200 class list not present")
 def test_class_ids_match_scannet200() -> None:
     rows = [line.split("\t") for line in CLASSES_TSV.read_text().splitlines()[1:] if line]
     names = {int(i): n for i, n in rows}

@@ -322,7 +322,8 @@ def _clutter_lounge(
 def _place_shoes(
     rng: np.random.Generator, lay: _Layout, frames: list[tuple[np.ndarray, np.ndarray, float]]
 ) -> None:
-    """A pair of shoes on the floor near a wall: two small, dark objects side by side."""
+    """A pair of shoes on the floor near a wall: two small, dark objects side by side
+    (none where no free spot is found, as for the other extras)."""
     dark = _palette(rng, 1)[0] * 0.35
     pair = []
     for side in (-1.0, 1.0):
