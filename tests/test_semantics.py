@@ -21,6 +21,7 @@ from PIL import Image
 from scenes import AxisEmbedder
 
 from re0.cli import main
+from re0.lift.unions import UnionConfig
 from re0.scene.synth import SynthConfig, write_scene
 from re0.scene.types import SceneError
 from re0.semantics.embedders import ClipEmbedder, PackagedEmbedder, make_embedder
@@ -286,14 +287,18 @@ def test_labels_and_confidences_reach_the_submission(segmented: Path, room: Path
     conf = [float(line.split()[2]) for line in lines]
     assert ids[:k] == z["labels"].tolist()
     np.testing.assert_allclose(conf[:k], z["scores"], atol=1e-6)
-    # Then the union proposals: ranked from the same confidences, below both parts.
+    # Then the union proposals: ranked from the same confidences.
     pairs = z["unions"]
     assert len(lines) == k + len(pairs) and all("_u" in line for line in lines[k:])
     low = np.minimum(z["scores"][pairs[:, 0] - 1], z["scores"][pairs[:, 1] - 1])
-    # A tenth of the lower part's confidence, times the pair's view weight in (0, 1).
+    # A tenth of the lower part's confidence, times the pair's weight: its view share in
+    # (0, 1) times its colour boost in [1, 1 + colour_boost] (the room's objects are of
+    # many colours, so some unions are boosted and some not).
     np.testing.assert_allclose(conf[k:], z["union_scores"], atol=1e-6)
     weight = np.asarray(conf[k:]) / (0.1 * low)
-    assert ((weight > 0) & (weight <= 1 + 1e-5)).all() and weight.min() < 0.99
+    boost = UnionConfig().colour_boost
+    assert ((weight > 0) & (weight <= 1 + boost + 1e-5)).all() and weight.min() < 0.99
+    assert weight.max() > 1
     assert set(ids[k:]) <= set(z["labels"].tolist())
     summary = json.loads((segmented / "summary.json").read_text())
     assert summary["seconds"]["features"] > 0 and summary["semantics"]["embedder"] == "packaged"

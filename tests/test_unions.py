@@ -11,6 +11,8 @@ from re0.evaluation.scannet import EvalConfig, evaluate_arrays, read_predictions
 from re0.lift.merge import FrameObservation, MergeConfig, frame_table, pair_views
 from re0.lift.unions import (
     UnionConfig,
+    colour_agreement,
+    has_colour,
     instance_moments,
     pair_spans,
     part_scores,
@@ -213,3 +215,54 @@ def test_touching_pairs_on_a_prebuilt_grid_of_the_whole_cloud() -> None:
         want = touching_pairs(pts, labels, 0.04)
         got = touching_pairs(pts, labels, 0.04, grid)
         assert all(np.array_equal(a, b) for a, b in zip(got, want, strict=True))
+
+
+def test_colour_boost_lifts_unions_of_one_hue_above_their_parts() -> None:
+    """A chair's seat and its darker back share one chromaticity, the box and the bench
+    it touches do not: with colours, the chair's union ranks above both its parts (and
+    the AP rises, the parts now ranked as the false positives they are), the box +
+    bench stays below everything; the colour penalty lowers the chair's parts."""
+    pts, lab, truth = _chairs()
+    rgb = np.array([[0, 0, 0], [200, 100, 50], [140, 70, 35], [40, 80, 200], [150, 110, 60]])
+    colors = rgb[lab].astype(np.uint8)
+    scores = np.array([0.9, 0.8, 0.7, 0.6])
+    cfg = UnionConfig(max_extent=4.0, neighbour_penalty=0.0, colour_penalty=0.0)
+    pairs, plain, _, _ = union_proposals(pts, lab, scores, cfg)
+    assert pairs.tolist() == [[1, 2], [3, 4]]
+    pairs_c, boosted, w, inst = union_proposals(pts, lab, scores, cfg, colors=colors)
+    assert pairs_c.tolist() == pairs.tolist() and np.array_equal(inst, scores)
+    same = colour_agreement(pairs, lab, colors, 4, cfg.colour_scale)
+    assert np.isclose(same[0], 1.0) and same[1] < 0.01  # brightness does not count
+    assert np.allclose(w, 1 + cfg.colour_boost * same)
+    assert np.allclose(boosted, plain * w)
+    assert boosted[0] > scores.max() and boosted[1] < scores.min()
+
+    ev = EvalConfig(label_mode="agnostic")
+    preds = [(lab == k + 1, 0, float(scores[k])) for k in range(4)]
+
+    def ap(u: np.ndarray) -> float:
+        extra = [(m, 0, float(s)) for m, s in zip(union_masks(lab, pairs), u, strict=True)]
+        return float(evaluate_arrays({"s": (truth, preds + extra)}, ev)["AP"])
+
+    assert ap(boosted) > ap(plain) + 0.05
+
+    # The penalty: seat and back (one hue with their neighbour) lose 0.3 of their
+    # scores, box and bench almost nothing; the union follows the new scores.
+    pen = UnionConfig(max_extent=4.0, neighbour_penalty=0.0)
+    _, u, _, inst = union_proposals(pts, lab, scores, pen, colors=colors)
+    expect = scores * (1 - pen.colour_penalty * same[[0, 0, 1, 1]])
+    assert np.allclose(inst, expect) and np.allclose(inst[:2], 0.7 * scores[:2])
+    assert np.allclose(u, 0.1 * np.minimum(expect[[0, 2]], expect[[1, 3]]) * w)
+
+    # One grey throughout (a cloud read without colours), or both off: as before.
+    grey = np.full_like(colors, 128)
+    assert not has_colour(grey) and has_colour(colors) and not has_colour(None)
+    got = union_proposals(pts, lab, scores, pen, colors=grey)
+    assert np.allclose(got[1], plain) and np.array_equal(got[3], scores)
+    off = UnionConfig(max_extent=4.0, neighbour_penalty=0.0, colour_boost=0.0, colour_penalty=0.0)
+    assert np.allclose(union_proposals(pts, lab, scores, off, colors=colors)[1], plain)
+    # A black instance has no measurable hue: it reads as grey, never as 0 / 0.
+    dark = rgb[lab].astype(np.float64)
+    dark[lab == 1] = 0.0
+    dark[lab == 2] = 90.0
+    assert np.isclose(colour_agreement(pairs[:1], lab, dark, 4, 0.05)[0], 1.0)

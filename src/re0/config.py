@@ -145,6 +145,8 @@ class RunConfig:
             cfg.unions.enabled = False
             cfg.unions.neighbour_penalty = 0.0
             cfg.unions.part_penalty = 0.0
+            cfg.unions.colour_boost = 0.0
+            cfg.unions.colour_penalty = 0.0
             cfg.structure.enabled = False
             cfg.read.min_frames = 0
             cfg.read.point_render = "off"

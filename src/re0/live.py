@@ -256,7 +256,7 @@ class Segmenter:
         if self._superpoints is not None and self._superpoints.done():
             segments = self._superpoints.result()
         lifter, points, colors, _ = self._state()
-        return self._end(lifter, segments, points, count=False), points, colors
+        return self._end(lifter, segments, points, colors, count=False), points, colors
 
     @property
     def grown(self) -> bool:
@@ -319,7 +319,7 @@ class Segmenter:
                 self._superpoints.result()  # the graph is in the disk cache now
             segments = scene_superpoints(scene, points, self.cfg.superpoints, board)
             self.seconds["superpoints"] += time.perf_counter() - t0
-            result = self._end(lifter, segments, points, count=True)
+            result = self._end(lifter, segments, points, colors, count=True)
         self._pool.shutdown(wait=False)
         vocab = make_vocab(self.cfg.vocab)
         spec = self.cfg.embedder if embedder == "config" else embedder
@@ -351,6 +351,7 @@ class Segmenter:
         lifter: FrameLifter,
         segments: tuple[np.ndarray | None, str],
         points: np.ndarray,
+        colors: np.ndarray | None,
         *,
         count: bool,
     ) -> SegmentResult:
@@ -363,7 +364,7 @@ class Segmenter:
         lifter.seconds = saved if count else dict(saved)
         try:
             return end_stages(
-                lifter, segments, scene_grids(points, self.cfg), self.frame_ids, counts
+                lifter, segments, scene_grids(points, self.cfg), self.frame_ids, counts, colors
             )
         finally:
             lifter.seconds = saved

@@ -466,6 +466,7 @@ def segment(
         (fill_cells, contact_cells),
         list(scene.frame_ids),
         counts,
+        scene.colors,
     )
 
 
@@ -510,10 +511,12 @@ def end_stages(
     grids: tuple[PointGrid | None, PointGrid | None],
     frame_ids: list[int],
     counts: dict[str, int],
+    colors: np.ndarray | None = None,
 ) -> SegmentResult:
     """The stages that wait for the last frame (section 3.3 and re0's additions): the
     further alignment passes, the superpoint smoothing, the merge, the planes, the
-    filter and fill, the scores and the unions. ``lifter`` is left as it was."""
+    filter and fill, the scores and the unions. ``lifter`` is left as it was; ``colors``
+    are the cloud's, for the unions' colour boost."""
     cfg, seconds, points = lifter.cfg, lifter.seconds, lifter.points
     votes, observations = lifter.votes, lifter.observations
     segments, superpoint_source = superpoints
@@ -566,7 +569,7 @@ def end_stages(
     # On the labels as they are (row l-1 = label l): the union candidates also rescore
     # the instances (neighbour penalty), so they are numbered once, afterwards.
     unions, union_scores, union_weights, rescored = union_proposals(
-        points, kept, score_by_label[1:], cfg.unions, views, contact_cells
+        points, kept, score_by_label[1:], cfg.unions, views, contact_cells, colors
     )
     point_instance, old_ids = relabel(kept, np.r_[0.0, rescored])
     scores = rescored[old_ids - 1]

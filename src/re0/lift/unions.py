@@ -34,7 +34,8 @@ class UnionConfig:
     enabled: bool = True
     """Add union proposals to the submission: a low-scored second guess for objects the
     2D masks split (the paper outputs the disjoint instances only). Off, the candidate
-    pairs are still found when ``neighbour_penalty`` or ``part_penalty`` needs them."""
+    pairs are still found when ``neighbour_penalty``, ``part_penalty`` or
+    ``colour_penalty`` needs them."""
 
     voxel: float = 0.04
     """Contact grid in metres: two instances touch where points of both fall into
@@ -53,7 +54,8 @@ class UnionConfig:
 
     score_factor: float = 0.1
     """A union's score is this times the lower of its two instances' scores, so it
-    ranks below the instances it joins (a second guess, never ahead of a first). Range: >= 0."""
+    ranks below the instances it joins (a second guess), unless ``colour_boost`` lifts
+    it. Range: >= 0."""
 
     max_unions: int = 500
     """At most this many proposals per scene (highest scores kept). Range: >= 0."""
@@ -64,6 +66,27 @@ class UnionConfig:
     chair into seat and back in most views but not all, while a monitor and its desk are
     almost never one mask. It only orders the unions among themselves (the factor is at
     most 1; docs/quality.md, "Union proposals")."""
+
+    colour_boost: float = 30.0
+    """Also scale a union's score by ``1 + colour_boost x exp(-d / colour_scale)``, d = the
+    L1 distance between its two instances' mean chromaticities ``(r, g, b) / (r + g + b)``:
+    the parts of one object are mostly of one material, lit differently (a chair's back
+    and seat, a lamp's shade and pole), while the things that touch (a monitor and its
+    desk, a box on a table) mostly differ in hue. Brightness is left out, so a part in
+    shadow still matches; so are greys among themselves. A union of one colour can then
+    rank above its parts. Off for a cloud without colours (one colour throughout).
+    0 = off. Range: >= 0."""
+
+    colour_penalty: float = 0.3
+    """Also scale each instance's own score by ``1 - colour_penalty x`` the highest
+    colour agreement (``colour_boost``'s ``exp(-d / colour_scale)``) over the candidate
+    unions it belongs to: an instance touching an object-sized neighbour of its own hue
+    is likely a part of one object, and ranks a little lower. Off for a cloud without
+    colours. 0 = off. Range: in [0, 1]."""
+
+    colour_scale: float = 0.05
+    """The chromaticity distance at which ``colour_boost``'s factor falls by ``e`` (0.05:
+    about the spread of one painted surface under a room's lights). Range: > 0."""
 
     part_penalty: float = 0.0
     """With ``view_weight``: scale each instance's own score by ``1 - part_penalty x`` the
@@ -87,6 +110,9 @@ class UnionConfig:
                 "max_extent": ">= 0",
                 "score_factor": ">= 0",
                 "max_unions": ">= 0",
+                "colour_boost": ">= 0",
+                "colour_penalty": "in [0, 1]",
+                "colour_scale": "> 0",
                 "part_penalty": "in [0, 1]",
                 "neighbour_penalty": ">= 0",
             },
@@ -96,7 +122,12 @@ class UnionConfig:
     def needs_pairs(self) -> bool:
         """Whether any use of the touching pairs is on: the proposals themselves, or a
         rescoring of the instances by them."""
-        return self.enabled or self.neighbour_penalty > 0 or self.part_penalty > 0
+        return (
+            self.enabled
+            or self.neighbour_penalty > 0
+            or self.part_penalty > 0
+            or self.colour_penalty > 0
+        )
 
 
 def touching_pairs(
@@ -212,6 +243,34 @@ def view_share(together: np.ndarray, apart: np.ndarray) -> np.ndarray:
     return (t + 0.5) / (t + np.asarray(apart, np.float64) + 1.0)
 
 
+def colour_agreement(
+    pairs: np.ndarray, point_instance: np.ndarray, colors: np.ndarray, k: int, scale: float
+) -> np.ndarray:
+    """``exp(-d / scale)`` per pair, d = the L1 distance between the two instances' mean
+    chromaticities (1 for two instances of one hue, whatever their brightness).
+
+    ``pairs``: (M, 2) 1-based ids up to ``k``; ``colors``: (N, 3) of the points (any
+    scale: chromaticity is a ratio)."""
+    lab = np.asarray(point_instance, np.int64)
+    c = np.asarray(colors, np.float64)
+    sums = np.stack([np.bincount(lab, c[:, i], k + 1) for i in range(3)], axis=1)
+    # A black instance (no light to measure) reads as grey rather than as 0 / 0.
+    eps = 1e-6 * max(float(c.max(initial=0.0)), 1.0)
+    chroma = (sums + eps) / (sums.sum(axis=1, keepdims=True) + 3 * eps)
+    p = np.asarray(pairs, np.int64).reshape(-1, 2)
+    d = np.abs(chroma[p[:, 0]] - chroma[p[:, 1]]).sum(axis=1)
+    return np.exp(-d / scale)
+
+
+def has_colour(colors: np.ndarray | None) -> bool:
+    """Whether a cloud's colours say anything: some point differs from the others (a
+    cloud read without colours is one grey throughout)."""
+    if colors is None or len(colors) == 0:
+        return False
+    c = np.asarray(colors)
+    return bool((c.min(axis=0) != c.max(axis=0)).any())
+
+
 def union_proposals(
     points: np.ndarray,
     point_instance: np.ndarray,
@@ -219,6 +278,7 @@ def union_proposals(
     config: UnionConfig | None = None,
     views: PairViews | None = None,
     grid: PointGrid | None = None,
+    colors: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Touching, object-sized instance pairs and their union scores.
 
@@ -234,6 +294,9 @@ def union_proposals(
         The frames' evidence per pair, for ``view_weight`` (without it every weight is 1).
     grid : PointGrid, optional
         The cloud's contact cells (:func:`contact_grid`), built beforehand.
+    colors : (N, 3), optional
+        The points' colours, for ``colour_boost`` (without them, or all one colour, no
+        boost).
 
     Returns
     -------
@@ -242,10 +305,10 @@ def union_proposals(
     union_scores : (M,) float64
         Sorted descending.
     weights : (M,) float64
-        The view weight in each score (see :func:`union_scores`).
+        The view weight times the colour boost in each score (see :func:`union_scores`).
     instance_scores : (K,) float64
-        ``scores`` after ``part_penalty`` and ``neighbour_penalty`` (the union scores
-        are taken from these).
+        ``scores`` after ``part_penalty``, ``neighbour_penalty`` and ``colour_penalty``
+        (the union scores are taken from these).
     """
     cfg = config or UnionConfig()
     scores = np.asarray(scores, np.float64)
@@ -267,6 +330,14 @@ def union_proposals(
     if cfg.neighbour_penalty > 0:
         degree = np.bincount(pairs.ravel() - 1, minlength=scores.shape[0])
         scores = scores * (1.0 + degree) ** -cfg.neighbour_penalty
+    if (
+        (cfg.colour_boost > 0 or cfg.colour_penalty > 0)
+        and colors is not None
+        and has_colour(colors)
+    ):
+        same = colour_agreement(pairs, point_instance, colors, scores.shape[0], cfg.colour_scale)
+        scores = part_scores(pairs, scores, same, cfg.colour_penalty)
+        weights = weights * (1.0 + cfg.colour_boost * same)
     if not cfg.enabled:
         # No proposals submitted; the candidates still rescored the instances.
         return empty[:3] + (scores,)
@@ -294,8 +365,8 @@ def union_scores(
     pairs: np.ndarray, scores: np.ndarray, factor: float, weights: np.ndarray | None = None
 ) -> np.ndarray:
     """``factor`` x the lower score of each pair's instances (row k-1 for instance k),
-    x the pair's view weight: applied to the 3D scores here and to the submission's
-    confidences on export."""
+    x the pair's weight (view share and colour boost): applied to the 3D scores here and
+    to the submission's confidences on export."""
     s = np.asarray(scores, np.float64)
     p = np.asarray(pairs, np.int64).reshape(-1, 2)
     w = 1.0 if weights is None else np.asarray(weights, np.float64)
