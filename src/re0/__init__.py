@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.16.3"
+__version__ = "0.17.0"
 
 __all__ = [
     "Frame",
