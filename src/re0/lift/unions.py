@@ -7,14 +7,17 @@ ScanNet protocol ranks *overlapping* predictions by score (as 3D proposal networ
 output them), so instead of deciding, re0 keeps the disjoint instances and adds, for
 every pair that touches in 3D and together is object-sized, their union as a further
 prediction with a low score. Where the pair is one object the union is the match;
-where it is two, the union is a false positive ranked below the instances. The
-disjoint labelling (``point_instance``) is untouched.
+where it is two, the union is a false positive ranked below the instances. Colour is
+the one cue the masks do not carry: a pair of one hue (the parts of one material) ranks
+its union higher and its instances a little lower. The disjoint labelling
+(``point_instance``) is untouched.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TypeGuard
 
 import numpy as np
 
@@ -262,7 +265,7 @@ def colour_agreement(
     return np.exp(-d / scale)
 
 
-def has_colour(colors: np.ndarray | None) -> bool:
+def has_colour(colors: np.ndarray | None) -> TypeGuard[np.ndarray]:
     """Whether a cloud's colours say anything: some point differs from the others (a
     cloud read without colours is one grey throughout)."""
     if colors is None or len(colors) == 0:
@@ -330,11 +333,7 @@ def union_proposals(
     if cfg.neighbour_penalty > 0:
         degree = np.bincount(pairs.ravel() - 1, minlength=scores.shape[0])
         scores = scores * (1.0 + degree) ** -cfg.neighbour_penalty
-    if (
-        (cfg.colour_boost > 0 or cfg.colour_penalty > 0)
-        and colors is not None
-        and has_colour(colors)
-    ):
+    if (cfg.colour_boost > 0 or cfg.colour_penalty > 0) and has_colour(colors):
         same = colour_agreement(pairs, point_instance, colors, scores.shape[0], cfg.colour_scale)
         scores = part_scores(pairs, scores, same, cfg.colour_penalty)
         weights = weights * (1.0 + cfg.colour_boost * same)
