@@ -156,6 +156,13 @@ def col_mean(x: np.ndarray) -> np.ndarray:
     return np.ones(len(x), x.dtype) @ x / max(len(x), 1)
 
 
+def label_sums(labels: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Per label ``0..n-1`` (at least), the sum of each column of ``values`` (N, D) over
+    the rows of that label: ``(n, D)`` float64, one ``bincount`` per column."""
+    v = np.asarray(values)
+    return np.stack([np.bincount(labels, v[:, i], n) for i in range(v.shape[1])], axis=1)
+
+
 def stable_order(ids: np.ndarray) -> np.ndarray:
     """``np.argsort(ids, kind="stable")`` for non-negative integer ids: below 65536 they
     are sorted as uint16, which numpy radix-sorts (5x faster on 377k points)."""

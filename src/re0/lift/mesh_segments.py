@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from re0.arrays import label_sums
+
 #: Edges converted to Python lists at a time in the segmentation loop.
 _CHUNK = 1 << 18
 
@@ -43,7 +45,7 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     corners = f.ravel()  # vertex of each face corner, faces in order
     count = np.bincount(corners, minlength=n).astype(np.float32)
     per_corner = np.repeat(fn, 3, axis=0)  # each face's normal at its three corners
-    sums = np.stack([np.bincount(corners, per_corner[:, i], minlength=n) for i in range(3)], 1)
+    sums = label_sums(corners, per_corner, n)
     return (sums / np.maximum(count, 1.0)[:, None]).astype(np.float32)
 
 

@@ -21,7 +21,7 @@ from typing import TypeGuard
 
 import numpy as np
 
-from re0.arrays import PointGrid, point_grid, unique_counts
+from re0.arrays import PointGrid, label_sums, point_grid, unique_counts
 from re0.checks import check_ranges
 from re0.lift.filter import instance_groups
 
@@ -202,7 +202,7 @@ def instance_moments(
     lab = np.asarray(point_instance, np.int64)
     p = np.asarray(points, np.float64)
     n = np.bincount(lab, minlength=k + 1).astype(np.float64)
-    sums = np.stack([np.bincount(lab, p[:, i], k + 1) for i in range(3)], axis=1)
+    sums = label_sums(lab, p, k + 1)
     mean = sums / np.maximum(n, 1.0)[:, None]
     outer = np.empty((k + 1, 3, 3))
     for i in range(3):
@@ -256,7 +256,7 @@ def colour_agreement(
     scale: chromaticity is a ratio)."""
     lab = np.asarray(point_instance, np.int64)
     c = np.asarray(colors, np.float64)
-    sums = np.stack([np.bincount(lab, c[:, i], k + 1) for i in range(3)], axis=1)
+    sums = label_sums(lab, c, k + 1)
     # A black instance (no light to measure) reads as grey rather than as 0 / 0.
     eps = 1e-6 * max(float(c.max(initial=0.0)), 1.0)
     chroma = (sums + eps) / (sums.sum(axis=1, keepdims=True) + 3 * eps)
